@@ -1,0 +1,39 @@
+"""Pure-JAX environments, spaces, wrappers and the registry."""
+
+from pgjax.envs.bandit import Bandit, BanditParams, RockPaperScissors, RPSParams
+from pgjax.envs.cartpole import CartPole, CartPoleParams
+from pgjax.envs.core import EnvSpec, Environment, TabularModel, check_action
+from pgjax.envs.corridor import CorridorParams, ShortCorridor
+from pgjax.envs.gridworld import AliasedGridworld, Gridworld, GridworldParams
+from pgjax.envs.registry import make, register, registered_envs
+from pgjax.envs.spaces import Box, Discrete
+from pgjax.envs.tabular import TabularEnv
+from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimit, Wrapper
+
+__all__ = [
+    "AliasedGridworld",
+    "AutoReset",
+    "Bandit",
+    "BanditParams",
+    "Box",
+    "CartPole",
+    "CartPoleParams",
+    "CorridorParams",
+    "Discrete",
+    "EnvSpec",
+    "Environment",
+    "EpisodeStats",
+    "Gridworld",
+    "GridworldParams",
+    "RPSParams",
+    "RockPaperScissors",
+    "ShortCorridor",
+    "TabularEnv",
+    "TabularModel",
+    "TimeLimit",
+    "Wrapper",
+    "check_action",
+    "make",
+    "register",
+    "registered_envs",
+]

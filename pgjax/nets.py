@@ -1,0 +1,266 @@
+"""Networks as ``Network(init, apply)`` pairs; flax.linen stays inside this file.
+
+``init(key, dummy_obs) -> params`` and ``apply(params, obs) -> output`` where ``obs`` has
+any leading batch shape ``[..., *obs_shape]``. Policy networks return a distribution
+(``Categorical`` or ``DiagGaussian``); value networks return values ``[...]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.distributions import Categorical, DiagGaussian, floor_probabilities
+from pgjax.envs.spaces import Box, Discrete
+from pgjax.types import Array, PRNGKey
+
+Params = Any
+ACTIVATIONS: dict[str, Callable[[Array], Array]] = {
+    "tanh": jnp.tanh,
+    "relu": jax.nn.relu,
+    "elu": jax.nn.elu,
+    "gelu": jax.nn.gelu,
+}
+
+
+class Network(NamedTuple):
+    """A pair of pure functions: ``init(key, dummy_obs)`` and ``apply(params, obs)``."""
+
+    init: Callable[[PRNGKey, Array], Params]
+    apply: Callable[[Params, Array], Any]
+
+
+def _flat(obs: Array, obs_ndim: int) -> Array:
+    """Flatten the trailing ``obs_ndim`` observation axes into one feature axis."""
+    obs = jnp.asarray(obs, jnp.float32)
+    if obs_ndim == 0:
+        return obs[..., None]
+    return obs.reshape(obs.shape[: obs.ndim - obs_ndim] + (-1,))
+
+
+def _activation(name: str) -> Callable[[Array], Array]:
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation={name!r} is not one of {sorted(ACTIVATIONS)}")
+    return ACTIVATIONS[name]
+
+
+class _MLP(nn.Module):
+    hidden_sizes: Sequence[int]
+    out_size: int
+    activation: str
+    out_scale: float
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        act = ACTIVATIONS[self.activation]
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
+        return nn.Dense(self.out_size, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+
+
+def _mlp(
+    obs_ndim: int, out_size: int, hidden_sizes: Sequence[int], activation: str, out_scale: float
+) -> Network:
+    _activation(activation)
+    module = _MLP(tuple(int(h) for h in hidden_sizes), out_size, activation, out_scale)
+
+    def init(key: PRNGKey, dummy_obs: Array) -> Params:
+        return module.init(key, _flat(dummy_obs, obs_ndim))
+
+    def apply(params: Params, obs: Array) -> Array:
+        return module.apply(params, _flat(obs, obs_ndim))
+
+    return Network(init, apply)
+
+
+def _linear(obs_ndim: int, out_size: int, init_weights: Sequence[float] | None) -> Network:
+    def init(key: PRNGKey, dummy_obs: Array) -> Params:
+        num_features = _flat(dummy_obs, obs_ndim).shape[-1]
+        if init_weights is None:
+            w = jnp.zeros((num_features, out_size), jnp.float32)
+        else:
+            w = jnp.asarray(init_weights, jnp.float32)
+            if w.size != num_features * out_size:
+                raise ValueError(
+                    f"init_weights has {w.size} values; this linear network needs "
+                    f"{num_features} features x {out_size} outputs = {num_features * out_size}"
+                )
+            w = w.reshape(num_features, out_size)
+        return {"w": w}
+
+    def apply(params: Params, obs: Array) -> Array:
+        return _flat(obs, obs_ndim) @ params["w"]
+
+    return Network(init, apply)
+
+
+def _categorical_head(net: Network, min_prob: float) -> Network:
+    def apply(params: Params, obs: Array) -> Categorical:
+        logits = net.apply(params, obs)
+        if min_prob > 0.0:
+            logits = floor_probabilities(logits, min_prob)
+        return Categorical(logits)
+
+    return Network(net.init, apply)
+
+
+def make_linear_softmax(
+    obs_shape: tuple[int, ...],
+    num_actions: int,
+    min_prob: float = 0.0,
+    init_weights: Sequence[float] | None = None,
+) -> Network:
+    """Linear softmax policy: ``logits[a] = theta . phi(s, a)`` with ``phi(s, a) = obs (x) e_a``.
+
+    The parameters are ``{"w": [num_features, num_actions]}``; ``theta`` flattened in
+    row-major order. With the corridor's constant observation ``[1.0]`` the logits are
+    ``theta`` itself, the book's features ``x(s, right) = [1, 0]``, ``x(s, left) = [0, 1]``.
+
+    Args:
+        obs_shape: observation shape.
+        num_actions: number of discrete actions.
+        min_prob: floor on every action probability (see ``floor_probabilities``).
+        init_weights: initial ``theta`` (zeros by default).
+
+    Returns:
+        A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is a ``Categorical``.
+    """
+    _check_min_prob(min_prob, num_actions)
+    return _categorical_head(_linear(len(obs_shape), num_actions, init_weights), min_prob)
+
+
+def make_mlp_categorical(
+    obs_shape: tuple[int, ...],
+    num_actions: int,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    min_prob: float = 0.0,
+) -> Network:
+    """MLP softmax policy with orthogonal initialisation (output layer scaled 0.01).
+
+    Returns:
+        A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is a ``Categorical``.
+    """
+    _check_min_prob(min_prob, num_actions)
+    net = _mlp(len(obs_shape), num_actions, hidden_sizes, activation, 0.01)
+    return _categorical_head(net, min_prob)
+
+
+def _gaussian_head(net: Network, action_dim: int, learn_std: bool, init_log_std: float,
+                   squash: bool) -> Network:
+    def init(key: PRNGKey, dummy_obs: Array) -> Params:
+        params = {"net": net.init(key, dummy_obs)}
+        if learn_std:
+            params["log_std"] = jnp.full((action_dim,), init_log_std, jnp.float32)
+        return params
+
+    def apply(params: Params, obs: Array) -> DiagGaussian:
+        mean = net.apply(params["net"], obs)
+        log_std = params["log_std"] if learn_std else jnp.full((action_dim,), init_log_std)
+        return DiagGaussian(mean, jnp.broadcast_to(log_std, mean.shape), squash)
+
+    return Network(init, apply)
+
+
+def make_linear_gaussian(
+    obs_shape: tuple[int, ...],
+    action_dim: int,
+    learn_std: bool = True,
+    init_log_std: float = 0.0,
+    squash: bool = False,
+) -> Network:
+    """Linear Gaussian policy: mean ``phi(s) . theta``, fixed or learned state-free std.
+
+    Returns:
+        A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is a ``DiagGaussian``
+        over ``[..., action_dim]``.
+    """
+    return _gaussian_head(_linear(len(obs_shape), action_dim, None), action_dim, learn_std,
+                          init_log_std, squash)
+
+
+def make_mlp_gaussian(
+    obs_shape: tuple[int, ...],
+    action_dim: int,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    learn_std: bool = True,
+    init_log_std: float = 0.0,
+    squash: bool = False,
+) -> Network:
+    """MLP Gaussian policy (orthogonal init, output scale 0.01), state-free log std.
+
+    Returns:
+        A ``Network`` whose ``apply(params, obs)`` is a ``DiagGaussian`` over
+        ``[..., action_dim]``.
+    """
+    net = _mlp(len(obs_shape), action_dim, hidden_sizes, activation, 0.01)
+    return _gaussian_head(net, action_dim, learn_std, init_log_std, squash)
+
+
+def make_linear_value(obs_shape: tuple[int, ...]) -> Network:
+    """Linear state value ``v(s) = w . phi(s)`` (zeros at init); ``apply`` gives ``[...]``."""
+    net = _linear(len(obs_shape), 1, None)
+    return Network(net.init, lambda params, obs: net.apply(params, obs)[..., 0])
+
+
+def make_mlp_value(
+    obs_shape: tuple[int, ...], hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh"
+) -> Network:
+    """MLP state value (orthogonal init, output scale 1); ``apply`` gives ``[...]``."""
+    net = _mlp(len(obs_shape), 1, hidden_sizes, activation, 1.0)
+    return Network(net.init, lambda params, obs: net.apply(params, obs)[..., 0])
+
+
+def make_policy(
+    observation_space: Discrete | Box,
+    action_space: Discrete | Box,
+    kind: str = "mlp",
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+    min_prob: float = 0.0,
+    init_weights: Sequence[float] | None = None,
+) -> Network:
+    """The policy network for a pair of spaces: ``kind`` is ``"linear"`` or ``"mlp"``.
+
+    Discrete action spaces get a softmax policy, ``Box`` spaces a Gaussian with a learned
+    state-free log std. This is the only place where the two cases differ.
+    """
+    obs_shape = tuple(observation_space.shape)
+    if kind not in ("linear", "mlp"):
+        raise ValueError(f"policy kind={kind!r} is not one of ['linear', 'mlp']")
+    if isinstance(action_space, Discrete):
+        if kind == "linear":
+            return make_linear_softmax(obs_shape, action_space.n, min_prob, init_weights)
+        return make_mlp_categorical(obs_shape, action_space.n, hidden_sizes, activation, min_prob)
+    (action_dim,) = action_space.shape
+    if kind == "linear":
+        return make_linear_gaussian(obs_shape, action_dim)
+    return make_mlp_gaussian(obs_shape, action_dim, hidden_sizes, activation)
+
+
+def make_value(
+    observation_space: Discrete | Box,
+    kind: str = "mlp",
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+) -> Network:
+    """The value network for an observation space: ``kind`` is ``"linear"`` or ``"mlp"``."""
+    obs_shape = tuple(observation_space.shape)
+    if kind == "linear":
+        return make_linear_value(obs_shape)
+    if kind == "mlp":
+        return make_mlp_value(obs_shape, hidden_sizes, activation)
+    raise ValueError(f"value kind={kind!r} is not one of ['linear', 'mlp']")
+
+
+def _check_min_prob(min_prob: float, num_actions: int) -> None:
+    if not 0.0 <= float(min_prob) < 1.0 / num_actions:
+        raise ValueError(
+            f"min_prob={min_prob!r} must be in [0, 1/{num_actions}) for {num_actions} actions"
+        )

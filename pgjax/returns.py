@@ -1,0 +1,120 @@
+"""Returns and advantages on one trajectory; ``jax.vmap`` over the batch axis.
+
+Time-index convention: step ``t`` holds ``reward[t]`` for the transition from ``obs[t]``
+after ``action[t]``; ``terminated[t]`` / ``truncated[t]`` say that transition ended the
+episode; ``final_value[t]`` is ``V(final_obs[t])``, the value of the state really reached,
+used only where ``truncated[t]``. A terminated step never bootstraps; a truncated one
+bootstraps from ``final_value[t]`` and cuts the trace. ``last_value`` bootstraps the
+step after the end of the segment when it did not end an episode.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pgjax.types import Array
+
+
+def _next_values(
+    terminated: Array, truncated: Array, final_value: Array, following: Array
+) -> Array:
+    """What each step bootstraps from: 0, ``V(final_obs)``, or the following estimate."""
+    return jnp.where(terminated, 0.0, jnp.where(truncated, final_value, following))
+
+
+def reward_to_go(
+    rewards: Array,
+    terminated: Array,
+    truncated: Array,
+    gamma: float | Array,
+    final_value: Array | None = None,
+    last_value: Array | float = 0.0,
+) -> Array:
+    """Discounted reward-to-go ``G_t = r_t + gamma * next`` with terminal/truncation handling.
+
+    Args:
+        rewards: ``[T]``.
+        terminated: ``[T]`` bool.
+        truncated: ``[T]`` bool.
+        gamma: discount.
+        final_value: ``[T]`` ``V(final_obs)`` (zeros if ``None``: no bootstrap at cuts).
+        last_value: bootstrap after step ``T - 1`` if it did not end an episode.
+
+    Returns:
+        ``[T]`` returns.
+    """
+    if final_value is None:
+        final_value = jnp.zeros_like(rewards)
+
+    def body(following: Array, xs: tuple[Array, Array, Array, Array]) -> tuple[Array, Array]:
+        r, term, trunc, fv = xs
+        g = r + gamma * _next_values(term, trunc, fv, following)
+        return g, g
+
+    _, out = jax.lax.scan(
+        body,
+        jnp.asarray(last_value, rewards.dtype),
+        (rewards, terminated, truncated, final_value),
+        reverse=True,
+    )
+    return out
+
+
+def gae(
+    rewards: Array,
+    values: Array,
+    terminated: Array,
+    truncated: Array,
+    final_value: Array,
+    last_value: Array | float,
+    gamma: float | Array,
+    lam: float | Array,
+) -> Array:
+    """Generalised advantage estimates ``A_t`` (Schulman et al. 2016), reverse scan.
+
+    ``delta_t = r_t + gamma * next_t - V(s_t)`` with ``next_t`` 0 if terminated,
+    ``V(final_obs_t)`` if truncated, else ``V(s_{t+1})`` (``last_value`` after the end);
+    ``A_t = delta_t + gamma * lam * A_{t+1}``, the trace cut at every episode end.
+
+    Args:
+        rewards, values, terminated, truncated, final_value: ``[T]``.
+        last_value: ``V`` of the observation after step ``T - 1``.
+        gamma, lam: discount and trace parameter.
+
+    Returns:
+        ``[T]`` advantages (add ``values`` to get the lambda-returns).
+    """
+    last = jnp.asarray(last_value, values.dtype)
+    following = jnp.concatenate([values[1:], last[None]])
+    next_v = _next_values(terminated, truncated, final_value, following)
+    deltas = rewards + gamma * next_v - values
+    done = terminated | truncated
+
+    def body(acc: Array, xs: tuple[Array, Array]) -> tuple[Array, Array]:
+        delta, d = xs
+        a = delta + gamma * lam * jnp.where(d, 0.0, acc)
+        return a, a
+
+    _, adv = jax.lax.scan(body, jnp.zeros((), values.dtype), (deltas, done), reverse=True)
+    return adv
+
+
+def episode_start_index(terminated: Array, truncated: Array) -> Array:
+    """For each step, the index of the first step of its episode in the segment, ``[T]``."""
+    done = terminated | truncated
+    t = jnp.arange(done.shape[0])
+    starts = jnp.concatenate([jnp.ones((1,), bool), done[:-1]])
+    return jax.lax.cummax(jnp.where(starts, t, 0), axis=0)
+
+
+def episode_return(
+    rewards: Array, terminated: Array, truncated: Array, gamma: float | Array,
+    final_value: Array | None = None,
+) -> Array:
+    """Each step's whole-episode return ``R(tau) = G_0`` of its episode, ``[T]``.
+
+    Meaningful for episodes that start inside the segment (episode-mode rollouts).
+    """
+    g = reward_to_go(rewards, terminated, truncated, gamma, final_value)
+    return g[episode_start_index(terminated, truncated)]

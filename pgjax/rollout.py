@@ -1,0 +1,142 @@
+"""Vectorised rollouts: ``lax.scan`` over time, ``vmap`` over environments."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from pgjax.envs.core import Environment
+from pgjax.envs.wrappers import AutoReset, EpisodeStats
+from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
+
+ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
+
+
+class RolloutCarry(NamedTuple):
+    """Environment states and current observations of ``B`` parallel environments."""
+
+    env_state: Any
+    obs: Any
+
+
+def training_env(env: Environment) -> Environment:
+    """The wrapper stack rollouts run on: ``EpisodeStats(AutoReset(env))``."""
+    return EpisodeStats(AutoReset(env))
+
+
+def reset_batch(key: PRNGKey, env: Environment, env_params: Any, num_envs: int) -> RolloutCarry:
+    """Reset ``num_envs`` environments with independent keys; leaves get a leading ``[B]``."""
+    keys = jax.random.split(key, num_envs)
+    state, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
+    return RolloutCarry(state, ts.obs)
+
+
+def rollout(
+    key: PRNGKey,
+    env: Environment,
+    env_params: Any,
+    act_fn: ActFn,
+    carry: RolloutCarry,
+    num_steps: int,
+    episode_mode: bool = False,
+) -> tuple[RolloutCarry, Transition]:
+    """Collect ``num_steps`` steps from each of ``B`` environments.
+
+    Args:
+        key: PRNG key.
+        env: an auto-resetting environment with episode statistics (``training_env``).
+        env_params: its params (shared by the batch).
+        act_fn: ``act_fn(key, obs[B, ...]) -> (action[B, ...], log_prob[B])``.
+        carry: states and observations of the ``B`` environments.
+        num_steps: ``T``.
+        episode_mode: if true, only the first episode of each environment counts: later
+            steps get ``valid = False``, and an episode still running at step ``T - 1`` is
+            marked ``truncated`` there (a cut, not a terminal).
+
+    Returns:
+        The new carry and a ``Transition`` with leaves ``[T, B, ...]``.
+    """
+    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
+
+    def body(
+        state: tuple[RolloutCarry, Array], step_key: PRNGKey
+    ) -> tuple[tuple[RolloutCarry, Array], Transition]:
+        c, alive = state
+        k_act, k_env = jax.random.split(step_key)
+        action, log_prob = act_fn(k_act, c.obs)
+        env_keys = jax.random.split(k_env, num_envs)
+        env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            env_keys, c.env_state, action, env_params
+        )
+        info = dict(ts.info)
+        episode: EpisodeInfo = info.pop("episode")
+        done = ts.terminated | ts.truncated
+        trans = Transition(
+            obs=c.obs,
+            action=action,
+            reward=ts.reward,
+            terminated=ts.terminated,
+            truncated=ts.truncated,
+            final_obs=ts.final_obs,
+            valid=alive,
+            log_prob=log_prob,
+            episode=episode._replace(done=episode.done & alive),
+            info=info,
+        )
+        still = alive & ~done if episode_mode else alive
+        return (RolloutCarry(env_state, ts.obs), still), trans
+
+    alive0 = jnp.ones((num_envs,), bool)
+    (carry, alive), batch = jax.lax.scan(
+        body, (carry, alive0), jax.random.split(key, num_steps)
+    )
+    if episode_mode:
+        cut = alive & ~batch.terminated[-1] & ~batch.truncated[-1]
+        batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | cut))
+    return carry, batch
+
+
+class EpisodeSummary(NamedTuple):
+    """Statistics of the episodes completed in a batch (NaN where none completed)."""
+
+    mean_return: Array
+    mean_length: Array
+    num_episodes: Array
+
+
+def summarize_episodes(episode: EpisodeInfo) -> EpisodeSummary:
+    """Mean return and length over completed episodes only (``[T, B]`` leaves in)."""
+    done = episode.done
+    n = jnp.sum(done)
+    denom = jnp.maximum(n, 1)
+    nan = jnp.asarray(jnp.nan, jnp.float32)
+    mean_ret = jnp.where(n > 0, jnp.sum(jnp.where(done, episode.episode_return, 0.0)) / denom, nan)
+    mean_len = jnp.where(n > 0, jnp.sum(jnp.where(done, episode.episode_length, 0)) / denom, nan)
+    return EpisodeSummary(mean_ret, mean_len, n)
+
+
+def run_episodes(
+    key: PRNGKey,
+    env: Environment,
+    env_params: Any,
+    act_fn: ActFn,
+    num_episodes: int,
+    max_steps: int,
+) -> tuple[Array, Array]:
+    """Run ``num_episodes`` episodes in parallel from fresh resets, each cut at ``max_steps``.
+
+    Returns:
+        ``(returns[N], lengths[N])``, undiscounted; an episode still running at
+        ``max_steps`` counts as ended there.
+    """
+    wrapped = training_env(env)
+    k_reset, k_run = jax.random.split(key)
+    carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
+    _, batch = rollout(k_run, wrapped, env_params, act_fn, carry, max_steps, episode_mode=True)
+    valid = batch.valid
+    returns = jnp.sum(jnp.where(valid, batch.reward, 0.0), axis=0)
+    lengths = jnp.sum(valid, axis=0)
+    return returns, lengths

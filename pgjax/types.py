@@ -1,0 +1,98 @@
+"""Shared data types: time steps, transitions, metrics and key aliases.
+
+Everything here is a pytree (NamedTuple), so it passes through ``jit``, ``vmap`` and
+``lax.scan`` unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+
+PRNGKey = jax.Array
+Array = jax.Array
+Metrics = dict[str, Array]
+
+
+class TimeStep(NamedTuple):
+    """What an environment returns from ``reset`` and ``step``.
+
+    Attributes:
+        obs: the observation the agent acts on next. After an automatic reset this is the
+            first observation of the new episode.
+        reward: scalar float32 reward of the transition (0 after ``reset``).
+        terminated: a true end of the episode; never bootstrap past it.
+        truncated: the episode was cut (time limit); bootstrap from ``final_obs``.
+        final_obs: the observation the transition really reached. It differs from
+            ``obs`` only on a step where an automatic reset fired.
+        info: environment extras (a dict of arrays with a fixed structure).
+    """
+
+    obs: Any
+    reward: Array
+    terminated: Array
+    truncated: Array
+    final_obs: Any
+    info: dict[str, Any]
+
+
+class EpisodeInfo(NamedTuple):
+    """Per-step record of completed episodes, written by ``EpisodeStats``.
+
+    Attributes:
+        done: true on the last step of an episode (terminated or truncated).
+        episode_return: undiscounted return of the episode that ended on this step; only
+            meaningful where ``done`` is true.
+        episode_length: number of steps of that episode; only meaningful where ``done``.
+    """
+
+    done: Array
+    episode_return: Array
+    episode_length: Array
+
+
+class Transition(NamedTuple):
+    """One step of experience as stored by ``rollout``; leaves have leading ``[T, B]``.
+
+    Attributes:
+        obs: observation the action was chosen from.
+        action: the action taken.
+        reward: reward received.
+        terminated: the step ended the episode for real.
+        truncated: the step was the last before a cut (time limit or rollout end in
+            episode mode).
+        final_obs: the observation actually reached (pre-reset).
+        valid: false for padding steps (after the episode ended in episode mode).
+        log_prob: log-probability of the action under the behaviour policy.
+        episode: ``EpisodeInfo`` of episodes completed on this step.
+        info: environment extras.
+    """
+
+    obs: Any
+    action: Array
+    reward: Array
+    terminated: Array
+    truncated: Array
+    final_obs: Any
+    valid: Array
+    log_prob: Array
+    episode: EpisodeInfo
+    info: dict[str, Any]
+
+
+class Learner(NamedTuple):
+    """A gradient method as a bundle of pure functions (built by a factory).
+
+    Attributes:
+        init: ``init(key, hparams) -> state``.
+        act: ``act(state, obs[B, ...], key, deterministic) -> (action[B, ...], log_prob[B])``.
+        update: ``update(state, batch: Transition[T, B], key, hparams) -> (state, metrics)``.
+        rollout_mode: ``"episodes"`` (each update sees whole episodes, started afresh) or
+            ``"stream"`` (environments continue across updates).
+    """
+
+    init: Any
+    act: Any
+    update: Any
+    rollout_mode: str = "episodes"
