@@ -22,9 +22,13 @@ class RolloutCarry(NamedTuple):
     obs: Any
 
 
-def training_env(env: Environment) -> Environment:
-    """The wrapper stack rollouts run on: ``EpisodeStats(AutoReset(env))``."""
-    return EpisodeStats(AutoReset(env))
+def training_env(env: Environment, episode_mode: bool = False) -> Environment:
+    """The wrapper stack rollouts run on: ``EpisodeStats(AutoReset(env))``.
+
+    In episode mode only the first episode of each environment counts and later steps are
+    padding, so no automatic reset is needed: ``EpisodeStats(env)``.
+    """
+    return EpisodeStats(env) if episode_mode else EpisodeStats(AutoReset(env))
 
 
 def reset_batch(key: PRNGKey, env: Environment, env_params: Any, num_envs: int) -> RolloutCarry:
@@ -47,7 +51,8 @@ def rollout(
 
     Args:
         key: PRNG key.
-        env: an auto-resetting environment with episode statistics (``training_env``).
+        env: the environment with episode statistics (``training_env``), auto-resetting
+            in stream mode.
         env_params: its params (shared by the batch).
         act_fn: ``act_fn(key, obs[B, ...]) -> (action[B, ...], log_prob[B])``.
         carry: states and observations of the ``B`` environments.
@@ -61,10 +66,9 @@ def rollout(
     """
     num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
 
-    def body(
-        state: tuple[RolloutCarry, Array], step_key: PRNGKey
-    ) -> tuple[tuple[RolloutCarry, Array], Transition]:
-        c, alive = state
+    def one_step(
+        c: RolloutCarry, alive: Array, step_key: PRNGKey
+    ) -> tuple[RolloutCarry, Array, Transition]:
         k_act, k_env = jax.random.split(step_key)
         action, log_prob = act_fn(k_act, c.obs)
         env_keys = jax.random.split(k_env, num_envs)
@@ -87,16 +91,60 @@ def rollout(
             info=info,
         )
         still = alive & ~done if episode_mode else alive
-        return (RolloutCarry(env_state, ts.obs), still), trans
+        return RolloutCarry(env_state, ts.obs), still, trans
 
+    keys = jax.random.split(key, num_steps)
     alive0 = jnp.ones((num_envs,), bool)
-    (carry, alive), batch = jax.lax.scan(
-        body, (carry, alive0), jax.random.split(key, num_steps)
+    if not episode_mode:
+
+        def body(
+            state: tuple[RolloutCarry, Array], step_key: PRNGKey
+        ) -> tuple[tuple[RolloutCarry, Array], Transition]:
+            c, a, trans = one_step(*state, step_key)
+            return (c, a), trans
+
+        (carry, _), batch = jax.lax.scan(body, (carry, alive0), keys)
+        return carry, batch
+
+    # Episode mode stops as soon as every episode has ended: the remaining slots keep
+    # zeros with valid = False, and the keys of step t are those a scan would use. Steps
+    # run in blocks (a scan inside a while loop), so the buffer is written once per block.
+    block = _block_length(num_steps)
+    _, _, example = jax.eval_shape(one_step, carry, alive0, keys[0])
+    buffer = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
+    block_keys = keys.reshape((num_steps // block, block) + keys.shape[1:])
+
+    def cond(state: tuple[Array, RolloutCarry, Array, Transition]) -> Array:
+        i, _, alive, _ = state
+        return (i < num_steps // block) & jnp.any(alive)
+
+    def body(
+        state: tuple[RolloutCarry, Array], step_key: PRNGKey
+    ) -> tuple[tuple[RolloutCarry, Array], Transition]:
+        c, a, trans = one_step(*state, step_key)
+        return (c, a), trans
+
+    def loop(
+        state: tuple[Array, RolloutCarry, Array, Transition]
+    ) -> tuple[Array, RolloutCarry, Array, Transition]:
+        i, c, alive, buf = state
+        (c, alive), chunk = jax.lax.scan(body, (c, alive), block_keys[i])
+        buf = jax.tree.map(
+            lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0), buf, chunk
+        )
+        return i + 1, c, alive, buf
+
+    _, carry, alive, batch = jax.lax.while_loop(
+        cond, loop, (jnp.zeros((), jnp.int32), carry, alive0, buffer)
     )
-    if episode_mode:
-        cut = alive & ~batch.terminated[-1] & ~batch.truncated[-1]
-        batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | cut))
+    last = batch.valid[-1] & ~batch.terminated[-1] & ~batch.truncated[-1]
+    batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | last))
     return carry, batch
+
+
+def _block_length(num_steps: int, largest: int = 32) -> int:
+    """The largest divisor of ``num_steps`` that is at most ``largest``."""
+    return max(d for d in range(1, min(largest, num_steps) + 1) if num_steps % d == 0)
 
 
 class EpisodeSummary(NamedTuple):
@@ -132,7 +180,7 @@ def run_episodes(
         ``(returns[N], lengths[N])``, undiscounted; an episode still running at
         ``max_steps`` counts as ended there.
     """
-    wrapped = training_env(env)
+    wrapped = training_env(env, episode_mode=True)
     k_reset, k_run = jax.random.split(key)
     carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
     _, batch = rollout(k_run, wrapped, env_params, act_fn, carry, max_steps, episode_mode=True)

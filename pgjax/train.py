@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.algos.common import masked_mean
+from pgjax.ops import masked_mean
 from pgjax.envs.core import Environment
 from pgjax.rollout import RolloutCarry, reset_batch, rollout, run_episodes, summarize_episodes
 from pgjax.rollout import training_env as _training_env
@@ -119,7 +119,7 @@ class Trainer:
         self.eval_max_steps = int(
             config.eval_max_steps or env.max_episode_steps or self.num_steps
         )
-        self._wrapped = _training_env(env)
+        self._wrapped = _training_env(env, self.episode_mode)
 
     # -- pure pieces -------------------------------------------------------------------
     def init(self, key: PRNGKey, hparams: Any, env_params: Any = None) -> TrainCarry:
@@ -326,3 +326,23 @@ def make_train(
             f"{trainer.steps_per_iteration} steps; raise total_steps or shrink the rollout"
         )
     return trainer
+
+
+def broadcast_hparams(hparams: Any, num_runs: int) -> Any:
+    """Give every leaf of ``hparams`` a leading axis of ``num_runs`` (for ``in_axes=0``).
+
+    Scalar leaves are repeated; leaves that already have a leading axis of ``num_runs``
+    (the swept values) are kept. ``ValueError`` for any other shape.
+    """
+
+    def fix(x: Any) -> Array:
+        arr = jnp.asarray(x)
+        if arr.ndim == 0:
+            return jnp.broadcast_to(arr, (num_runs,))
+        if arr.shape[0] != num_runs:
+            raise ValueError(
+                f"hyperparameter values of shape {arr.shape} do not match {num_runs} runs"
+            )
+        return arr
+
+    return jax.tree.map(fix, hparams)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 import optax
 
@@ -60,9 +59,3 @@ def check_hparams(hparams: Any, rules: dict[str, tuple[float, float, bool, bool]
             raise ValueError(
                 f"{field.name}={arr.tolist()!r} is outside the allowed range {lo}{low}, {high}{hi}"
             )
-
-
-def masked_mean(x: Array, mask: Array) -> Array:
-    """Mean of ``x`` where ``mask`` (0 where the mask is empty)."""
-    mask = mask.astype(x.dtype)
-    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)

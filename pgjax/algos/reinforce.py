@@ -31,9 +31,9 @@ from pgjax.algos.common import (
     check_hparams,
     check_optimizer,
     make_optimizer,
-    masked_mean,
 )
 from pgjax.envs.core import EnvSpec, Environment
+from pgjax.ops import masked_mean
 from pgjax.nets import Network, make_policy, make_value
 from pgjax.returns import episode_return, episode_start_index, reward_to_go
 from pgjax.rollout import reset_batch, rollout, training_env
@@ -226,7 +226,7 @@ def estimate_gradient(
         ``GradientEstimate`` with leaves ``[...]`` (mean, stderr) and ``[N, ...]`` samples.
     """
     check_choice("estimator", estimator, ESTIMATORS)
-    wrapped = training_env(env)
+    wrapped = training_env(env, episode_mode=True)
     k_reset, k_run = jax.random.split(key)
 
     def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
@@ -400,7 +400,21 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), optax.global_norm(grads)
 
         xs = (batch.obs, batch.action, w, disc, batch.valid)
-        new, norms = jax.lax.scan(body, state, xs)
+        num_steps = batch.reward.shape[0]
+
+        # Valid steps form a prefix in episode mode: stop at the first all-padding step.
+        def cond(c: tuple[Array, ReinforceState, Array]) -> Array:
+            t = c[0]
+            return (t < num_steps) & jnp.any(batch.valid[jnp.minimum(t, num_steps - 1)])
+
+        def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
+            t, s, norm = c
+            s, g = body(s, jax.tree.map(lambda x: x[t], xs))
+            return t + 1, s, jnp.maximum(norm, g)
+
+        _, new, max_norm = jax.lax.while_loop(
+            cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((), jnp.float32))
+        )
         ent = masked_mean(policy.apply(state.policy_params, batch.obs).entropy(), batch.valid)
         v_loss = (
             value_loss(state.baseline_params, batch.obs, w, batch.valid)
@@ -411,7 +425,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             "policy_loss": -jnp.mean(surrogate(policy, state.policy_params, batch, disc * w)),
             "baseline_loss": v_loss,
             "entropy": ent,
-            "grad_norm": jnp.max(norms),
+            "grad_norm": max_norm,
         }
         return new, metrics
 

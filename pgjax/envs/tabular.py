@@ -40,7 +40,7 @@ class TabularEnv(Environment):
 
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[Array, TimeStep]:
         model = self.model(params)
-        state = jax.random.choice(key, model.start.shape[0], p=model.start).astype(jnp.int32)
+        state = jax.random.categorical(key, jnp.log(model.start)).astype(jnp.int32)
         ts = make_timestep(model.obs[state], 0.0, False)
         info = self.step_info(state, jnp.zeros((), jnp.int32), params)
         return state, ts._replace(info=jax.tree.map(jnp.zeros_like, info))
@@ -55,7 +55,7 @@ class TabularEnv(Environment):
         row = jnp.where(
             model.terminal[state], jax.nn.one_hot(state, num_states), model.transitions[state, action]
         )
-        next_state = jax.random.choice(k_next, num_states, p=row).astype(jnp.int32)
+        next_state = jax.random.categorical(k_next, jnp.log(row)).astype(jnp.int32)
         reward = self.sample_reward(k_reward, state, action, next_state, params, model)
         ts = make_timestep(model.obs[next_state], reward, model.terminal[next_state])
         return next_state, ts._replace(info=self.step_info(state, action, params))

@@ -1,0 +1,138 @@
+"""Algorithm registry: names to learner factories with their default settings."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pgjax.algos.reinforce import (
+    GradientEstimate,
+    ReinforceConfig,
+    ReinforceHParams,
+    ReinforceState,
+    estimate_gradient,
+    make_reinforce,
+    reinforce_policy,
+    step_weights,
+    surrogate,
+)
+from pgjax.envs.core import EnvSpec
+from pgjax.train import TrainConfig
+from pgjax.types import Learner
+
+
+@dataclass(frozen=True)
+class AlgoSpec:
+    """A registered algorithm: its factory and default static/numeric settings.
+
+    Attributes:
+        make: ``make(spec, config) -> Learner``.
+        config: default static config of the learner.
+        hparams: default numeric hyperparameters.
+        train: default loop settings.
+        description: one line for ``pgjax algos``.
+    """
+
+    make: Callable[[EnvSpec, Any], Learner]
+    config: Any
+    hparams: Any
+    train: TrainConfig = field(default_factory=TrainConfig)
+    description: str = ""
+
+
+_ALGOS: dict[str, AlgoSpec] = {}
+
+
+def register_algo(name: str, spec: AlgoSpec) -> None:
+    """Register (or replace) an algorithm under ``name``."""
+    _ALGOS[name] = spec
+
+
+def get_algo(name: str) -> AlgoSpec:
+    """The ``AlgoSpec`` of a registered name; ``ValueError`` listing the names otherwise."""
+    if name not in _ALGOS:
+        close = difflib.get_close_matches(name, list(_ALGOS), n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(
+            f"unknown algorithm name {name!r}; registered: {', '.join(sorted(_ALGOS))}.{hint}"
+        )
+    return _ALGOS[name]
+
+
+def registered_algos() -> dict[str, str]:
+    """Registered algorithm names with their descriptions."""
+    return {name: spec.description for name, spec in sorted(_ALGOS.items())}
+
+
+def apply_settings(
+    spec: AlgoSpec, settings: dict[str, Any]
+) -> tuple[Any, Any, TrainConfig]:
+    """Override fields of the learner config, hyperparameters and loop config by name.
+
+    Raises:
+        ValueError: for a name that is in none of them.
+    """
+    targets = [spec.config, spec.hparams, spec.train]
+    names = [{f.name for f in dataclasses.fields(t)} for t in targets]
+    unknown = sorted(k for k in settings if not any(k in n for n in names))
+    if unknown:
+        allowed = sorted(set().union(*names))
+        raise ValueError(f"unknown setting(s) {unknown}; allowed: {', '.join(allowed)}")
+    out = []
+    for target, fields in zip(targets, names, strict=True):
+        own = {k: v for k, v in settings.items() if k in fields}
+        out.append(dataclasses.replace(target, **own) if own else target)
+    return out[0], out[1], out[2]
+
+
+_CARTPOLE_TRAIN = TrainConfig(num_envs=16, total_steps=16 * 500 * 100)
+register_algo(
+    "reinforce",
+    AlgoSpec(
+        make_reinforce,
+        ReinforceConfig(estimator="return", baseline="none", hidden_sizes=(32, 32)),
+        ReinforceHParams(learning_rate=5e-3),
+        _CARTPOLE_TRAIN,
+        "REINFORCE: every step weighted by the whole return R(tau).",
+    ),
+)
+register_algo(
+    "reinforce_rtg",
+    AlgoSpec(
+        make_reinforce,
+        ReinforceConfig(estimator="reward_to_go", baseline="none", hidden_sizes=(32, 32)),
+        ReinforceHParams(learning_rate=5e-3),
+        _CARTPOLE_TRAIN,
+        "REINFORCE with reward-to-go weights G_t.",
+    ),
+)
+register_algo(
+    "reinforce_baseline",
+    AlgoSpec(
+        make_reinforce,
+        ReinforceConfig(estimator="reward_to_go", baseline="learned", hidden_sizes=(32, 32)),
+        ReinforceHParams(learning_rate=1e-2, baseline_learning_rate=1e-2),
+        _CARTPOLE_TRAIN,
+        "REINFORCE with reward-to-go and a learned baseline b(s) (vanilla policy gradient).",
+    ),
+)
+
+__all__ = [
+    "AlgoSpec",
+    "GradientEstimate",
+    "ReinforceConfig",
+    "ReinforceHParams",
+    "ReinforceState",
+    "apply_settings",
+    "estimate_gradient",
+    "get_algo",
+    "make_reinforce",
+    "register_algo",
+    "registered_algos",
+    "reinforce_policy",
+    "step_weights",
+    "surrogate",
+]

@@ -1,0 +1,13 @@
+"""Small array helpers shared across modules."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from pgjax.types import Array
+
+
+def masked_mean(x: Array, mask: Array) -> Array:
+    """Mean of ``x`` where ``mask`` (0 where the mask is empty)."""
+    total = jnp.sum(jnp.where(mask, x, 0.0))
+    return total / jnp.maximum(jnp.sum(mask).astype(total.dtype), 1.0)
