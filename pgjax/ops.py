@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+import jax
 import jax.numpy as jnp
 
 from pgjax.types import Array
@@ -11,3 +14,8 @@ def masked_mean(x: Array, mask: Array) -> Array:
     """Mean of ``x`` where ``mask`` (0 where the mask is empty)."""
     total = jnp.sum(jnp.where(mask, x, 0.0))
     return total / jnp.maximum(jnp.sum(mask).astype(total.dtype), 1.0)
+
+
+def global_norm(tree: Any) -> Array:
+    """The L2 norm of all leaves of a pytree taken together."""
+    return jnp.sqrt(sum(jnp.sum(jnp.square(x)) for x in jax.tree.leaves(tree)))

@@ -113,7 +113,7 @@ def aliased_trainer(num_iterations: int = 300, num_envs: int = 32) -> Trainer:
 
 def aliased_hparams() -> ReinforceHParams:
     """Adam step sizes for ``aliased_trainer`` (gamma 1)."""
-    return ReinforceHParams(learning_rate=0.05, baseline_learning_rate=0.1, gamma=1.0)
+    return ReinforceHParams(learning_rate=0.1, baseline_learning_rate=0.1, gamma=1.0)
 
 
 def best_deterministic_coverage(max_steps: int = 100) -> tuple[int, tuple[int, ...]]:

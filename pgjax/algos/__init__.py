@@ -88,7 +88,7 @@ def apply_settings(
     return out[0], out[1], out[2]
 
 
-_CARTPOLE_TRAIN = TrainConfig(num_envs=16, total_steps=16 * 500 * 100)
+_CARTPOLE_TRAIN = TrainConfig(num_envs=16, total_steps=16 * 500 * 150)
 register_algo(
     "reinforce",
     AlgoSpec(
@@ -114,7 +114,7 @@ register_algo(
     AlgoSpec(
         make_reinforce,
         ReinforceConfig(estimator="reward_to_go", baseline="learned", hidden_sizes=(32, 32)),
-        ReinforceHParams(learning_rate=1e-2, baseline_learning_rate=1e-2),
+        ReinforceHParams(learning_rate=5e-3, baseline_learning_rate=1e-2),
         _CARTPOLE_TRAIN,
         "REINFORCE with reward-to-go and a learned baseline b(s) (vanilla policy gradient).",
     ),

@@ -33,7 +33,7 @@ from pgjax.algos.common import (
     make_optimizer,
 )
 from pgjax.envs.core import EnvSpec, Environment
-from pgjax.ops import masked_mean
+from pgjax.ops import global_norm, masked_mean
 from pgjax.nets import Network, make_policy, make_value
 from pgjax.returns import episode_return, episode_start_index, reward_to_go
 from pgjax.rollout import reset_batch, rollout, training_env
@@ -239,7 +239,13 @@ def estimate_gradient(
     w, _ = step_weights(batch, gamma, estimator)
     if baseline_fn is not None:
         w = w - baseline_fn(batch.obs)
-    per_episode = jax.jacrev(lambda p: surrogate(policy, p, batch, w))(params)
+
+    def one_episode(episode: Transition, weights: Array) -> Any:
+        # Restore a batch axis of one, then differentiate that episode's surrogate alone.
+        one = jax.tree.map(lambda x: x[:, None], episode)
+        return jax.grad(lambda p: surrogate(policy, p, one, weights[:, None])[0])(params)
+
+    per_episode = jax.vmap(one_episode, in_axes=(1, 1))(batch, w)
     mean = jax.tree.map(lambda g: g.mean(0), per_episode)
     stderr = jax.tree.map(lambda g: g.std(0, ddof=1) / jnp.sqrt(g.shape[0]), per_episode)
     return GradientEstimate(mean, per_episode, stderr)
@@ -345,7 +351,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             "policy_loss": pg_loss,
             "baseline_loss": v_loss,
             "entropy": ent,
-            "grad_norm": optax.global_norm(grads),
+            "grad_norm": global_norm(grads),
         }
         return new, metrics
 
@@ -397,7 +403,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
                 (pp_new, p_opt_new),
                 (s.policy_params, s.policy_opt_state),
             )
-            return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), optax.global_norm(grads)
+            return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), global_norm(grads)
 
         xs = (batch.obs, batch.action, w, disc, batch.valid)
         num_steps = batch.reward.shape[0]

@@ -161,7 +161,7 @@ class AliasedGridworld(Gridworld):
     A top row c0..c4 (c1 and c3 grey) above skull, wall, gold, wall, skull. The observation
     is the 4-bit wall pattern, so c1 and c3 look the same and the best policy over
     observations is stochastic there. Reward -1 per step (entering the gold included);
-    entering a skull ends the episode with ``pit_reward`` (default -10). Start uniform over
+    entering a skull ends the episode with ``pit_reward`` (default -100). Start uniform over
     the top row; gamma 1. Registered with a time limit of 100, reported as truncation.
     States are numbered c0..c4 = 0..4, left skull 5, gold 6, right skull 7.
     """
@@ -169,7 +169,7 @@ class AliasedGridworld(Gridworld):
     name = "AliasedGridworld-v0"
 
     def __init__(self, params: GridworldParams | None = None):
-        default = GridworldParams(step_reward=-1.0, goal_reward=-1.0, pit_reward=-10.0)
+        default = GridworldParams(step_reward=-1.0, goal_reward=-1.0, pit_reward=-100.0)
         super().__init__(ALIASED_MAP, obs_mode="walls", gamma=1.0, params=params or default)
 
     def __repr__(self) -> str:

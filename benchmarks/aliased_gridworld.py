@@ -1,0 +1,75 @@
+"""Aliased gridworld: a learned stochastic policy against the best deterministic one.
+
+REINFORCE with a learned baseline and a linear softmax over the 4-bit wall observation.
+Reports pi(E | grey), the exact mean episode length of the learned policy from a uniform
+start (optimum 3.8), its evaluation return, and how many start cells the best deterministic
+policy over observations brings to the gold (3 of 5).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import parse_args, write_rows  # noqa: E402
+
+from pgjax import exact  # noqa: E402
+from pgjax.algos import ReinforceConfig, reinforce_policy  # noqa: E402
+from pgjax.callbacks import plot_curves  # noqa: E402
+from pgjax.reproductions import (  # noqa: E402
+    ALIASED_OPTIMAL_LENGTH,
+    aliased_hparams,
+    aliased_trainer,
+    best_deterministic_coverage,
+)
+
+
+def main() -> None:
+    args = parse_args(__doc__.split("\n")[0])
+    seeds, iterations = (2, 100) if args.quick else (8, 600)
+    trainer = aliased_trainer(iterations, 32)
+    out, timing = trainer.fit(jax.random.key(0), aliased_hparams(), num_seeds=seeds)
+    env = trainer.env
+    model = env.model(trainer.env_params)
+    policy = reinforce_policy(env.spec, ReinforceConfig(policy="linear"))
+    p_east, lengths = [], []
+    for i in range(seeds):
+        params = jax.tree.map(lambda x, i=i: x[i], out.state.policy_params)
+        probs = policy.apply(params, model.obs).probs
+        p_east.append(float(probs[1, 1]))
+        lengths.append(float(exact.expected_length(model, jnp.asarray(probs))))
+    covered, det_policy = best_deterministic_coverage()
+    row = {
+        "system": "pgjax",
+        "task": "AliasedGridworld-v0",
+        "config": {"algo": "reinforce_baseline (linear softmax)", "seeds": seeds,
+                   "iterations": iterations, "num_envs": 32},
+        "compile_s": timing["compile_s"],
+        "wall_s": timing["run_s"],
+        "env_steps_per_s": timing["env_steps_per_s"],
+        "pi_east_given_grey": p_east,
+        "mean_pi_east_given_grey": float(np.mean(p_east)),
+        "exact_mean_length": lengths,
+        "optimal_mean_length": ALIASED_OPTIMAL_LENGTH,
+        "final_return": float(np.asarray(out.eval_returns).mean()),
+        "best_deterministic_start_cells_reaching_gold": covered,
+        "best_deterministic_policy_actions": det_policy,
+    }
+    print(f"pi(E | grey) = {np.round(p_east, 3).tolist()}; exact mean length "
+          f"{np.round(lengths, 2).tolist()} (optimum {ALIASED_OPTIMAL_LENGTH}); best "
+          f"deterministic policy reaches the gold from {covered} of 5 start cells")
+    write_rows(args.out, __file__, [row])
+    x = np.arange(1, trainer.num_iterations + 1)
+    plot_curves(Path(args.out) / "aliased_gridworld.png",
+                {"learned stochastic policy": (x, np.asarray(out.metrics["episode_length"]))},
+                "iteration", "mean episode length", "Aliased gridworld (Silver, lecture 7)",
+                hline=(ALIASED_OPTIMAL_LENGTH, "optimum 3.8"))
+
+
+if __name__ == "__main__":
+    main()

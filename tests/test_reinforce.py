@@ -1,0 +1,211 @@
+"""REINFORCE family: gradient estimator against the exact gradient, learning, the trainer."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pgjax
+from pgjax import exact
+from pgjax.algos import ReinforceConfig, ReinforceHParams, estimate_gradient, reinforce_policy
+from pgjax.nets import make_linear_softmax
+from pgjax.reproductions import (
+    ALIASED_OPTIMAL_LENGTH,
+    aliased_hparams,
+    aliased_trainer,
+    corridor_hparams,
+    corridor_trainer,
+)
+from pgjax.train import TrainConfig, broadcast_hparams
+
+
+@cache
+def _corridor_gradients() -> dict[str, pgjax.algos.GradientEstimate]:
+    env, params = pgjax.make("ShortCorridor-v0")
+    policy = make_linear_softmax((1,), 2)
+    theta = policy.init(jax.random.key(0), jnp.ones((1,)))
+    out = {}
+    for estimator in ("return", "reward_to_go"):
+        out[estimator] = estimate_gradient(
+            jax.random.key(1), env, params, policy, theta, 40_000, 1000, 1.0, estimator
+        )
+    return out
+
+
+@pytest.mark.parametrize("estimator", ["return", "reward_to_go"])
+def test_monte_carlo_gradient_matches_exact_at_zero(estimator: str) -> None:
+    est = _corridor_gradients()[estimator]
+    mean = np.asarray(est.mean["w"]).ravel()
+    se = np.asarray(est.stderr["w"]).ravel()
+    assert np.all(np.abs(mean - np.array([2.0, -2.0])) <= 4 * se), (mean, se)
+    assert np.all(se < 0.5)  # 40,000 episodes make a sharp test
+
+
+def test_reward_to_go_has_lower_variance_than_whole_return() -> None:
+    g = _corridor_gradients()
+    assert float(g["reward_to_go"].stderr["w"][0, 0]) < float(g["return"].stderr["w"][0, 0])
+
+
+def test_corridor_reinforce_with_baseline_reaches_v_star() -> None:
+    """Figure 13.2 set-up (alpha_theta 2^-9, alpha_w 2^-6), 100 runs in one call."""
+    trainer = corridor_trainer(1000, baseline=True)
+    runs = 100
+    hp = broadcast_hparams(corridor_hparams(2.0**-9, 2.0**-6), runs)
+    keys = jax.random.split(jax.random.key(2024), runs)
+    out = jax.jit(jax.vmap(trainer, in_axes=(0, 0)))(keys, hp)
+    returns = np.asarray(out.metrics["episode_return"])  # [runs, 1000], one episode each
+    assert returns.shape == (runs, 1000) and not np.isnan(returns).any()
+    late = float(returns[:, 900:].mean())
+    assert -13.0 <= late <= -11.6, late
+    assert float(returns[:, :20].mean()) < -30.0  # it starts near p(right) = 0.05
+
+
+def test_aliased_gridworld_learns_stochastic_policy_in_grey_cells() -> None:
+    trainer = aliased_trainer(600, 32)
+    out, _ = trainer.fit(jax.random.key(0), aliased_hparams(), num_seeds=4)
+    env = trainer.env
+    model = env.model(trainer.env_params)
+    policy = reinforce_policy(env.spec, ReinforceConfig(policy="linear"))
+    for i in range(4):
+        params = jax.tree.map(lambda x, i=i: x[i], out.state.policy_params)
+        probs = np.asarray(policy.apply(params, model.obs).probs)
+        np.testing.assert_allclose(probs[1], probs[3])  # aliased: one policy for both
+        assert 0.4 <= probs[1, 1] <= 0.6, probs[1]
+        assert probs[0, 1] > 0.9 and probs[4, 3] > 0.9 and probs[2, 2] > 0.9
+        length = float(exact.expected_length(model, jnp.asarray(probs)))
+        assert ALIASED_OPTIMAL_LENGTH <= length < 4.5
+
+
+@cache
+def _cartpole_setup() -> tuple[pgjax.Trainer, ReinforceHParams]:
+    env, params = pgjax.make("CartPole-v1")
+    algo = pgjax.get_algo("reinforce_baseline")
+    learner = algo.make(env.spec, algo.config)
+    return pgjax.make_train(env, params, learner, algo.train), algo.hparams
+
+
+def test_reinforce_baseline_solves_cartpole() -> None:
+    trainer, hp = _cartpole_setup()
+    out, timing = trainer.fit(jax.random.key(0), hp)
+    returns = np.asarray(out.eval_returns)
+    assert returns.shape == (20,)
+    assert returns.mean() >= 475, returns
+    assert timing["env_steps"] > 0 and np.isfinite(np.asarray(out.metrics["grad_norm"])).all()
+
+
+@cache
+def _small_cartpole() -> tuple[pgjax.Trainer, ReinforceHParams]:
+    env, params = pgjax.make("CartPole-v1")
+    learner = pgjax.make_reinforce(env.spec, ReinforceConfig(hidden_sizes=(16,)))
+    cfg = TrainConfig(num_envs=4, num_steps=200, total_steps=4 * 200 * 6, eval_episodes=4)
+    return pgjax.make_train(env, params, learner, cfg), ReinforceHParams()
+
+
+def test_vmap_over_seeds_equals_separate_runs() -> None:
+    trainer, hp = _small_cartpole()
+    keys = jax.random.split(jax.random.key(7), 4)
+    batched = jax.jit(jax.vmap(trainer, in_axes=(0, None)))(keys, hp)
+    single = jax.jit(trainer)
+    for i in range(4):
+        one = single(keys[i], hp)
+        for name in ("episode_return", "policy_loss", "baseline_loss", "env_steps"):
+            np.testing.assert_allclose(
+                np.asarray(batched.metrics[name][i]), np.asarray(one.metrics[name]),
+                rtol=2e-4, atol=1e-4, err_msg=name,
+            )
+        np.testing.assert_allclose(batched.eval_returns[i], one.eval_returns, rtol=1e-5)
+
+
+def test_fit_in_chunks_equals_one_call() -> None:
+    trainer, hp = _small_cartpole()
+    whole = jax.jit(trainer)(jax.random.key(3), hp)
+    chunked, _ = trainer.fit(jax.random.key(3), hp, num_chunks=3)
+    np.testing.assert_allclose(chunked.metrics["episode_return"], whole.metrics["episode_return"],
+                               rtol=1e-5)
+    np.testing.assert_allclose(chunked.eval_returns, whole.eval_returns, rtol=1e-5)
+
+
+def test_second_call_of_jitted_train_does_not_retrace() -> None:
+    trainer, hp = _small_cartpole()
+    traces = []
+
+    def counted(key, h):
+        traces.append(1)
+        return trainer(key, h)
+
+    train = jax.jit(counted)
+    jax.block_until_ready(train(jax.random.key(0), hp))
+    jax.block_until_ready(train(jax.random.key(1), hp.replace(learning_rate=3e-3)))
+    assert len(traces) == 1
+
+
+def test_progress_is_reported_between_chunks() -> None:
+    trainer, hp = _small_cartpole()
+    seen = []
+    trainer.fit(jax.random.key(0), hp, num_seeds=2, callback=seen.append, num_chunks=3)
+    assert [p.iteration for p in seen] == [2, 4, 6]
+    assert all(p.num_iterations == 6 and p.steps_per_s > 0 for p in seen)
+    assert seen[-1].eta_s == 0.0 and seen[0].env_steps > 0
+
+
+# -- bad input: clear errors before anything is traced or compiled ----------------------
+
+
+class _Tracked:
+    """Counts traces of a learner's init, to show that nothing was compiled."""
+
+    def __init__(self) -> None:
+        env, self.params = pgjax.make("CartPole-v1")
+        self.env = env
+        self.count = 0
+        base = pgjax.make_reinforce(env.spec, ReinforceConfig(hidden_sizes=(8,)))
+
+        def init(key, hparams):
+            self.count += 1
+            return base.init(key, hparams)
+
+        self.learner = base._replace(init=init)
+
+
+def test_negative_learning_rate_fails_before_compiling() -> None:
+    t = _Tracked()
+    trainer = pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=2,
+                                                                      total_steps=2000))
+    with pytest.raises(ValueError, match=r"learning_rate=-0.1 is outside the allowed range \(0"):
+        trainer.fit(jax.random.key(0), ReinforceHParams(learning_rate=-0.1))
+    with pytest.raises(ValueError, match=r"gamma=1.5"):
+        trainer.fit(jax.random.key(0), ReinforceHParams(gamma=1.5))
+    assert t.count == 0
+
+
+def test_zero_envs_and_too_small_budget_fail() -> None:
+    t = _Tracked()
+    with pytest.raises(ValueError, match="num_envs=0 must be at least 1"):
+        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=0))
+    with pytest.raises(ValueError, match=r"total_steps=100 is smaller than one rollout.*4 x 500"):
+        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=4, total_steps=100))
+    with pytest.raises(ValueError, match="num_steps=0"):
+        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_steps=0))
+    assert t.count == 0
+
+
+def test_unknown_names_and_settings_fail() -> None:
+    with pytest.raises(ValueError, match="unknown algorithm name 'reinforce_basline'.*Did you mean"):
+        pgjax.get_algo("reinforce_basline")
+    with pytest.raises(ValueError, match="estimator='bogus' is not allowed"):
+        pgjax.make_reinforce(pgjax.make("CartPole-v1")[0].spec,
+                             ReinforceConfig(estimator="bogus"))
+    with pytest.raises(ValueError, match="optimizer='adamm' is not an optax optimiser"):
+        ReinforceConfig(optimizer="adamm").validate()
+    algo = pgjax.get_algo("reinforce")
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) \['lr'\]"):
+        pgjax.apply_settings(algo, {"lr": 1.0})
+    cfg, hp, loop = pgjax.apply_settings(algo, {"learning_rate": 0.5, "num_envs": 3,
+                                                "hidden_sizes": (4,)})
+    assert hp.learning_rate == 0.5 and loop.num_envs == 3 and cfg.hidden_sizes == (4,)
+    assert dataclasses.replace(cfg) == cfg

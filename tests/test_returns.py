@@ -1,0 +1,66 @@
+"""Returns and advantages on hand-computed examples with terminal and truncated steps."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.returns import episode_return, gae, reward_to_go
+
+R = jnp.array([1.0, 0.5, -0.2, 2.0, 0.0, 1.0])
+V = jnp.array([0.5, 0.4, 0.3, 0.8, 0.1, 0.6])
+TERM = jnp.array([False, False, True, False, False, False])
+TRUNC = jnp.array([False, False, False, False, True, False])
+FINAL = jnp.array([0.0, 0.0, 0.0, 0.0, 0.7, 0.0])
+
+
+def _python_gae(r, v, term, trunc, final, last, gamma, lam):
+    adv, acc = [0.0] * len(r), 0.0
+    for t in reversed(range(len(r))):
+        nxt = 0.0 if term[t] else final[t] if trunc[t] else (v[t + 1] if t + 1 < len(r) else last)
+        delta = r[t] + gamma * nxt - v[t]
+        acc = delta + (0.0 if (term[t] or trunc[t]) else gamma * lam * acc)
+        adv[t] = acc
+    return adv
+
+
+def test_gae_hand_example() -> None:
+    adv = gae(R, V, TERM, TRUNC, FINAL, 0.9, 0.99, 0.95)
+    expected = [0.827108375, -0.07325, -0.5, 1.8567165, 0.593, 1.291]
+    np.testing.assert_allclose(adv, expected, atol=1e-6)
+    loop = _python_gae(*(np.asarray(x).tolist() for x in (R, V, TERM, TRUNC, FINAL)),
+                       0.9, 0.99, 0.95)
+    np.testing.assert_allclose(adv, loop, atol=1e-6)
+
+
+def test_gae_batched_environments_stay_independent() -> None:
+    r2 = jnp.stack([R, R[::-1]], axis=1)
+    v2 = jnp.stack([V, V[::-1]], axis=1)
+    te2 = jnp.stack([TERM, jnp.zeros(6, bool)], axis=1)
+    tr2 = jnp.stack([TRUNC, jnp.zeros(6, bool)], axis=1)
+    f2 = jnp.stack([FINAL, jnp.zeros(6)], axis=1)
+    batched = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, 0, None, None), out_axes=1)(
+        r2, v2, te2, tr2, f2, jnp.array([0.9, 0.2]), 0.99, 0.95
+    )
+    np.testing.assert_allclose(batched[:, 0], gae(R, V, TERM, TRUNC, FINAL, 0.9, 0.99, 0.95),
+                               atol=1e-6)
+    second = gae(R[::-1], V[::-1], jnp.zeros(6, bool), jnp.zeros(6, bool), jnp.zeros(6), 0.2,
+                 0.99, 0.95)
+    np.testing.assert_allclose(batched[:, 1], second, atol=1e-6)
+
+
+def test_reward_to_go_terminal_and_truncation() -> None:
+    g = reward_to_go(R, TERM, TRUNC, 0.5, FINAL, last_value=0.9)
+    # t5: 1 + .5*.9; t4 (truncated): 0 + .5*.7; t3: 2 + .5*g4; t2 (terminal): -0.2
+    g4 = 0.35
+    expected = [1 + 0.5 * (0.5 + 0.5 * -0.2), 0.5 - 0.1, -0.2, 2 + 0.5 * g4, g4, 1.45]
+    np.testing.assert_allclose(g, expected, atol=1e-6)
+    # without a value estimate a truncated episode is just cut (no false terminal reward)
+    g0 = reward_to_go(R, TERM, TRUNC, 1.0)
+    np.testing.assert_allclose(g0[3:5], [2.0, 0.0], atol=1e-6)
+
+
+def test_episode_return_broadcasts_each_episodes_total() -> None:
+    ret = episode_return(R, TERM, TRUNC, 1.0)
+    np.testing.assert_allclose(ret, [1.3, 1.3, 1.3, 2.0, 2.0, 1.0], atol=1e-6)

@@ -1,0 +1,118 @@
+"""Write the Colab-style notebooks from the cell sources below (run: python tools/make_notebooks.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+SETUP = '''import importlib.util, subprocess, sys
+if importlib.util.find_spec("pgjax") is None:  # in Colab: install pgjax first
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "pgjax"], check=True)
+
+import os
+import numpy as np
+import jax, jax.numpy as jnp
+import matplotlib.pyplot as plt
+import pgjax
+from pgjax import exact
+
+# 1.0 gives the full budget; the test suite sets a small one.
+BUDGET = float(os.environ.get("PGJAX_NOTEBOOK_BUDGET", "1.0"))
+def scaled(n, least=1):
+    return max(least, int(n * BUDGET))'''
+
+CELLS_01 = [
+    ("md", "# Policy-gradient basics with pgjax\n\nWhy stochastic policies, the likelihood-ratio "
+     "gradient checked against the exact gradient, the variance of three estimators, and a "
+     "learning curve on Sutton & Barto's short corridor. Every number is computed here, in "
+     "seconds, on a CPU."),
+    ("code", SETUP),
+    ("md", "## 1. Why stochastic policies\n\n**Rock-paper-scissors.** Against an opponent who "
+     "best-responds, every deterministic policy loses 1 per round, while the uniform policy "
+     "loses nothing. `pgjax.exact` gives the value of any policy from the game's model."),
+    ("code", '''rps, rps_params = pgjax.make("RockPaperScissors-v0")
+def worst_case(policy):  # the opponent picks the pure strategy that is worst for us
+    values = []
+    for b in range(3):
+        model = rps.model(rps_params.replace(opponent=jnp.eye(3)[b]))
+        values.append(float(exact.objective(model, jnp.tile(policy, (2, 1)))))
+    return min(values)
+for name, pi in [("always rock", jnp.array([1.0, 0, 0])), ("always paper", jnp.array([0, 1.0, 0])),
+                 ("uniform", jnp.full(3, 1 / 3))]:
+    print(f"{name:12s} worst-case value {worst_case(pi):+.2f}")
+assert worst_case(jnp.full(3, 1 / 3)) > worst_case(jnp.array([1.0, 0, 0]))'''),
+    ("md", "**The aliased gridworld.** The two grey cells look the same, so a policy over "
+     "observations must act the same in both. Any deterministic choice there traps the agent "
+     "on one side; moving E or W at random reaches the gold in 3.8 steps on average."),
+    ("code", '''from pgjax.reproductions import best_deterministic_coverage
+grid, grid_params = pgjax.make("AliasedGridworld-v0")
+model = grid.model(grid_params)
+covered, actions = best_deterministic_coverage()
+print(f"best deterministic policy reaches the gold from {covered} of 5 start cells")
+probs = np.zeros((8, 4)); probs[5:] = 0.25
+probs[0, 1] = probs[2, 2] = probs[4, 3] = 1.0   # E from c0, S from c2, W from c4
+probs[1, [1, 3]] = probs[3, [1, 3]] = 0.5       # E or W in the grey cells
+print("stochastic policy: mean steps", float(exact.expected_length(model, jnp.asarray(probs))))'''),
+    ("md", "## 2. The likelihood-ratio gradient against the exact gradient\n\nOn the short "
+     "corridor (Example 13.1) the policy is a softmax over [right, left] preferences. "
+     "`pgjax.estimate_gradient` runs N episodes in parallel and returns the Monte-Carlo "
+     "REINFORCE gradient with its standard error; `pgjax.exact` differentiates the exact "
+     "J(theta)."),
+    ("code", '''corridor, cparams = pgjax.make("ShortCorridor-v0")
+policy = pgjax.nets.make_linear_softmax((1,), 2)
+N = scaled(20000, 500)
+for theta in ([0.0, 0.0], [0.5, -0.5], [-1.0, 1.0]):
+    params = {"w": jnp.array([theta])}
+    g_exact = np.asarray(exact.exact_gradient(corridor, cparams, policy, params)["w"]).ravel()
+    est = pgjax.estimate_gradient(jax.random.key(0), corridor, cparams, policy, params, N, 1000)
+    g_mc, se = np.asarray(est.mean["w"]).ravel(), np.asarray(est.stderr["w"]).ravel()
+    print(f"theta={theta}: exact {np.round(g_exact, 3)}  MC {np.round(g_mc, 3)} +- {np.round(se, 3)}")
+    assert np.all(np.abs(g_mc - g_exact) < 5 * se)'''),
+    ("md", "## 3. Variance of the estimators\n\nThe same expected gradient, three weightings: the "
+     "whole return R(tau), the reward-to-go G_t, and G_t minus a baseline (here the exact "
+     "value of the start state, the best constant for this aliased problem)."),
+    ("code", '''params = {"w": jnp.zeros((1, 2))}
+J0 = float(exact.make_objective(corridor, cparams, policy)(params))
+rows = {}
+for label, estimator, baseline in [("R(tau)", "return", None), ("reward-to-go", "reward_to_go", None),
+                                   ("reward-to-go - b", "reward_to_go", lambda obs: jnp.full(obs.shape[:-1], J0))]:
+    est = pgjax.estimate_gradient(jax.random.key(1), corridor, cparams, policy, params, N, 1000,
+                                  estimator=estimator, baseline_fn=baseline)
+    samples = np.asarray(est.per_episode["w"]).reshape(N, -1)
+    rows[label] = samples.var(axis=0).sum()
+    print(f"{label:18s} mean {np.round(samples.mean(0), 3)}  total variance {rows[label]:9.1f}")
+plt.bar(list(rows), list(rows.values())); plt.ylabel("variance of one-episode gradient"); plt.show()
+assert rows["reward-to-go"] < rows["R(tau)"]'''),
+    ("md", "## 4. Learning on the corridor\n\nREINFORCE with a baseline, the book's settings "
+     "(per-step SGD, alpha_theta = 2^-9, alpha_w = 2^-6), many runs in one compiled call."),
+    ("code", '''from pgjax.reproductions import CORRIDOR_V_STAR, corridor_hparams, corridor_trainer
+from pgjax.train import broadcast_hparams
+episodes, runs = scaled(1000, 50), scaled(100, 8)
+train = jax.jit(jax.vmap(corridor_trainer(episodes, baseline=True), in_axes=(0, 0)))
+out = train(jax.random.split(jax.random.key(0), runs), broadcast_hparams(corridor_hparams(2.0**-9), runs))
+curve = np.asarray(out.metrics["episode_return"]).mean(0)
+plt.plot(curve, label="REINFORCE with baseline"); plt.axhline(CORRIDOR_V_STAR, ls="--", c="k", label="v*")
+plt.xlabel("episode"); plt.ylabel("return"); plt.legend(); plt.show()
+print("last 10% of episodes:", curve[-max(1, episodes // 10):].mean(), " v* =", CORRIDOR_V_STAR)'''),
+]
+
+
+def build(cells: list[tuple[str, str]]) -> nbformat.NotebookNode:
+    nb = new_notebook()
+    nb.cells = [new_markdown_cell(src) if kind == "md" else new_code_cell(src)
+                for kind, src in cells]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["language_info"] = {"name": "python"}
+    return nb
+
+
+def main() -> None:
+    out = Path(__file__).resolve().parent.parent / "notebooks"
+    out.mkdir(exist_ok=True)
+    nbformat.write(build(CELLS_01), out / "01_policy_gradient_basics.ipynb")
+
+
+if __name__ == "__main__":
+    main()
