@@ -113,11 +113,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     rows = metrics_rows(metrics, trainer.steps_per_iteration)
     write_jsonl(out / "metrics.jsonl", rows)
     write_csv(out / "metrics.csv", rows)
-    x = np.arange(1, trainer.num_iterations + 1) * trainer.steps_per_iteration
+    x = np.atleast_2d(metrics["env_steps"]).mean(axis=0)
     plot_curves(
         out / "learning_curve.png",
-        {f"{args.algo} ({args.seeds} seeds)": (x, metrics["episode_return"])},
-        "environment step slots",
+        {f"{args.algo} ({args.seeds} seed(s))": (x, metrics["episode_return"])},
+        "environment steps (mean over seeds)",
         "mean episode return",
         f"{args.algo} on {args.env}",
     )
@@ -169,7 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--steps", type=int, default=None, help="budget of env-step slots")
     train.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a learner, hyperparameter or loop setting (repeatable)")
-    train.add_argument("--out", default=None, help="output folder (default runs/<env>-<algo>-<time>)")
+    train.add_argument("--out", default=None,
+                       help="output folder (default runs/<env>-<algo>-<time>)")
     train.add_argument("--overwrite", action="store_true", help="reuse an --out that holds a run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(fn=cmd_train)

@@ -108,7 +108,7 @@ class DiagGaussian:
             correction = jnp.sum(jnp.log1p(-(x**2)), axis=-1)
         else:
             u = x
-            correction = 0.0
+            correction = jnp.zeros(())
         z = (u - self.mean) / jnp.exp(log_std)
         logp = -0.5 * jnp.sum(z**2 + 2.0 * log_std + _LOG_2PI, axis=-1)
         return logp - correction

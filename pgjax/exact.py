@@ -65,10 +65,10 @@ def make_objective(
     """
     model = env.model(env_params)
 
-    def J(policy_params: Any) -> Array:
+    def value_of(policy_params: Any) -> Array:
         return objective(model, policy_probs(policy, policy_params, model))
 
-    return J
+    return value_of
 
 
 def exact_gradient(env: Environment, env_params: Any, policy: Network, params: Any) -> Any:

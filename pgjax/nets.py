@@ -8,7 +8,7 @@ any leading batch shape ``[..., *obs_shape]``. Policy networks return a distribu
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import flax.linen as nn
 import jax
@@ -73,7 +73,7 @@ def _mlp(
         return module.init(key, _flat(dummy_obs, obs_ndim))
 
     def apply(params: Params, obs: Array) -> Array:
-        return module.apply(params, _flat(obs, obs_ndim))
+        return cast(Array, module.apply(params, _flat(obs, obs_ndim)))
 
     return Network(init, apply)
 

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.algos.reinforce import ReinforceConfig, ReinforceHParams, make_reinforce
+from pgjax.envs.gridworld import Gridworld
 from pgjax.envs.registry import make
 from pgjax.train import TrainConfig, Trainer, make_train
 
@@ -125,11 +126,13 @@ def best_deterministic_coverage(max_steps: int = 100) -> tuple[int, tuple[int, .
     """
     env, params = make("AliasedGridworld-v0")
     grid = env.unwrapped
+    assert isinstance(grid, Gridworld)
     model = grid.model(params)
     obs = np.asarray(model.obs)
     distinct, obs_id = np.unique(obs, axis=0, return_inverse=True)
-    nxt = np.asarray(grid._next)
-    goal = np.asarray(grid._goal)
+    nxt = grid.next_state_table
+    goal = grid.goal_mask
+    terminal = grid.terminal_mask
     starts = np.flatnonzero(np.asarray(model.start) > 0)
     best: tuple[int, tuple[int, ...]] = (-1, ())
     for actions in itertools.product(range(4), repeat=len(distinct)):
@@ -138,7 +141,7 @@ def best_deterministic_coverage(max_steps: int = 100) -> tuple[int, tuple[int, .
             s = int(s0)
             for _ in range(max_steps):
                 s = int(nxt[s, actions[obs_id[s]]])
-                if grid._terminal[s]:
+                if terminal[s]:
                     break
             reached += int(goal[s])
         if reached > best[0]:

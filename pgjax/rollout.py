@@ -118,7 +118,7 @@ def rollout(
         i, _, alive, _ = state
         return (i < num_steps // block) & jnp.any(alive)
 
-    def body(
+    def block_body(
         state: tuple[RolloutCarry, Array], step_key: PRNGKey
     ) -> tuple[tuple[RolloutCarry, Array], Transition]:
         c, a, trans = one_step(*state, step_key)
@@ -128,7 +128,7 @@ def rollout(
         state: tuple[Array, RolloutCarry, Array, Transition]
     ) -> tuple[Array, RolloutCarry, Array, Transition]:
         i, c, alive, buf = state
-        (c, alive), chunk = jax.lax.scan(body, (c, alive), block_keys[i])
+        (c, alive), chunk = jax.lax.scan(block_body, (c, alive), block_keys[i])
         buf = jax.tree.map(
             lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0), buf, chunk
         )

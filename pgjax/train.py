@@ -29,12 +29,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.ops import masked_mean
 from pgjax.envs.core import Environment
+from pgjax.ops import masked_mean
 from pgjax.rollout import RolloutCarry, reset_batch, rollout, run_episodes, summarize_episodes
 from pgjax.rollout import training_env as _training_env
 from pgjax.types import Array, Learner, Metrics, PRNGKey
-
 
 _EVAL_STREAM = 2**31 - 1  # fold_in index of the evaluation key, never an iteration
 

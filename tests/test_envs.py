@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import pgjax
-from pgjax.envs import AutoReset, EpisodeStats, TimeLimit
+from pgjax.envs import AutoReset, EpisodeStats
 from pgjax.envs.core import Environment, make_timestep
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.testing import EnvCheckError

@@ -16,7 +16,7 @@ from pgjax.reproductions import ALIASED_OPTIMAL_LENGTH, best_deterministic_cover
 from pgjax.rollout import run_episodes
 
 
-def _corridor_J(p: float) -> float:
+def _corridor_value(p: float) -> float:
     env, params = pgjax.make("ShortCorridor-v0")
     model = env.model(params)
     probs = jnp.tile(jnp.array([p, 1.0 - p], jnp.float64), (4, 1))
@@ -26,16 +26,16 @@ def _corridor_J(p: float) -> float:
 @pytest.mark.parametrize("p", [0.05, 0.5, 0.95, 2 - math.sqrt(2)])
 def test_corridor_closed_form(p: float) -> None:
     with jax.enable_x64(True):
-        assert abs(_corridor_J(p) - (2 * p - 4) / (p * (1 - p))) < 1e-8
+        assert abs(_corridor_value(p) - (2 * p - 4) / (p * (1 - p))) < 1e-8
 
 
 def test_corridor_optimum() -> None:
     with jax.enable_x64(True):
         p_star = 2 - math.sqrt(2)
-        j_star = _corridor_J(p_star)
+        j_star = _corridor_value(p_star)
         assert abs(j_star + (6 + 4 * math.sqrt(2))) < 1e-8
         for p in np.linspace(0.05, 0.95, 91):
-            assert _corridor_J(float(p)) <= j_star + 1e-12
+            assert _corridor_value(float(p)) <= j_star + 1e-12
 
 
 def test_corridor_exact_gradient_at_zero() -> None:

@@ -195,7 +195,7 @@ def test_zero_envs_and_too_small_budget_fail() -> None:
 
 
 def test_unknown_names_and_settings_fail() -> None:
-    with pytest.raises(ValueError, match="unknown algorithm name 'reinforce_basline'.*Did you mean"):
+    with pytest.raises(ValueError, match="unknown algorithm name 'reinforce_basline'.*Did you"):
         pgjax.get_algo("reinforce_basline")
     with pytest.raises(ValueError, match="estimator='bogus' is not allowed"):
         pgjax.make_reinforce(pgjax.make("CartPole-v1")[0].spec,

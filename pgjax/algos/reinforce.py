@@ -32,9 +32,9 @@ from pgjax.algos.common import (
     check_optimizer,
     make_optimizer,
 )
-from pgjax.envs.core import EnvSpec, Environment
-from pgjax.ops import global_norm, masked_mean
+from pgjax.envs.core import Environment, EnvSpec
 from pgjax.nets import Network, make_policy, make_value
+from pgjax.ops import global_norm, masked_mean
 from pgjax.returns import episode_return, episode_start_index, reward_to_go
 from pgjax.rollout import reset_batch, rollout, training_env
 from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
@@ -107,11 +107,11 @@ class ReinforceHParams:
         max_grad_norm: global-norm clip of the gradients (> 0; ``inf`` disables).
     """
 
-    learning_rate: float = 1e-2
-    baseline_learning_rate: float = 1e-2
-    gamma: float = 0.99
-    entropy_coef: float = 0.0
-    max_grad_norm: float = float("inf")
+    learning_rate: float | Array = 1e-2
+    baseline_learning_rate: float | Array = 1e-2
+    gamma: float | Array = 0.99
+    entropy_coef: float | Array = 0.0
+    max_grad_norm: float | Array = float("inf")
 
     def validate(self) -> None:
         """Raise ``ValueError`` for a value outside its range (concrete values only)."""
@@ -136,7 +136,7 @@ class ReinforceState(NamedTuple):
     baseline_params: Any
     baseline_opt_state: Any
     mean_weight: Array
-    count: Array
+    num_weights: Array
 
 
 def _batched(fn: Any) -> Any:
@@ -284,7 +284,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             baseline_params=vp,
             baseline_opt_state=value_tx(hparams).init(vp) if learned else None,
             mean_weight=jnp.zeros((), jnp.float32),
-            count=jnp.zeros((), jnp.float32),
+            num_weights=jnp.zeros((), jnp.float32),
         )
 
     def act(
@@ -339,7 +339,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
 
             (vp, v_opt), losses = jax.lax.scan(fit, (vp, v_opt), None, cfg.baseline_epochs)
             v_loss = losses[0]
-        mean_w, count = state.mean_weight, state.count
+        mean_w, count = state.mean_weight, state.num_weights
         if cfg.baseline == "average":
             n = jnp.sum(batch.valid)
             count = count + n
@@ -367,7 +367,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
         def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
             obs, action, w_t, disc_t, valid = xs
             any_valid = jnp.any(valid)
-            mean_w, count = s.mean_weight, s.count
+            mean_w, count = s.mean_weight, s.num_weights
             vp, v_opt = s.baseline_params, s.baseline_opt_state
             if learned:
                 b = value.apply(vp, obs)

@@ -2,7 +2,7 @@
 
 from pgjax.envs.bandit import Bandit, BanditParams, RockPaperScissors, RPSParams
 from pgjax.envs.cartpole import CartPole, CartPoleParams
-from pgjax.envs.core import EnvSpec, Environment, TabularModel, check_action
+from pgjax.envs.core import Environment, EnvSpec, TabularModel, check_action
 from pgjax.envs.corridor import CorridorParams, ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld, GridworldParams
 from pgjax.envs.registry import make, register, registered_envs

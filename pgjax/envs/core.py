@@ -124,15 +124,20 @@ def check_action(space: Discrete | Box, action: Any) -> None:
         ok = ok and bool(np.all((a >= low) & (a <= high)))
         allowed = f"arrays of shape {space.shape} within [{space.low}, {space.high}]"
     if not ok:
-        raise ValueError(f"action={a.tolist()!r} is outside the action space: allowed are {allowed}")
+        raise ValueError(
+            f"action={a.tolist()!r} is outside the action space: allowed are {allowed}"
+        )
 
 
 def make_timestep(
-    obs: Any, reward: Array, terminated: Array, truncated: Array | None = None
+    obs: Any,
+    reward: Array | float,
+    terminated: Array | bool,
+    truncated: Array | bool | None = None,
 ) -> TimeStep:
     """Build a ``TimeStep`` with ``final_obs = obs`` and an empty ``info``."""
     if truncated is None:
-        truncated = jnp.zeros_like(terminated)
+        truncated = jnp.zeros_like(jnp.asarray(terminated, bool))
     return TimeStep(
         obs=obs,
         reward=jnp.asarray(reward, jnp.float32),

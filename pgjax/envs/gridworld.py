@@ -107,6 +107,21 @@ class Gridworld(TabularEnv):
         return len(self.cells)
 
     @property
+    def next_state_table(self) -> np.ndarray:
+        """``[S, A]`` the cell each action leads to without slip."""
+        return self._next.copy()
+
+    @property
+    def terminal_mask(self) -> np.ndarray:
+        """``[S]`` goal or pit cells."""
+        return self._terminal.copy()
+
+    @property
+    def goal_mask(self) -> np.ndarray:
+        """``[S]`` goal cells."""
+        return self._goal.copy()
+
+    @property
     def default_params(self) -> GridworldParams:
         return self._params
 

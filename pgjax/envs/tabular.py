@@ -52,9 +52,8 @@ class TabularEnv(Environment):
         action = jnp.asarray(action, jnp.int32)
         k_next, k_reward = jax.random.split(key)
         num_states = model.start.shape[0]
-        row = jnp.where(
-            model.terminal[state], jax.nn.one_hot(state, num_states), model.transitions[state, action]
-        )
+        stay = jax.nn.one_hot(state, num_states)
+        row = jnp.where(model.terminal[state], stay, model.transitions[state, action])
         next_state = jax.random.categorical(k_next, jnp.log(row)).astype(jnp.int32)
         reward = self.sample_reward(k_reward, state, action, next_state, params, model)
         ts = make_timestep(model.obs[next_state], reward, model.terminal[next_state])
