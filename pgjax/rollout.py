@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from pgjax.envs.core import Environment
 from pgjax.envs.wrappers import AutoReset, EpisodeStats
+from pgjax.ops import block_length
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
@@ -109,7 +110,7 @@ def rollout(
     # Episode mode stops as soon as every episode has ended: the remaining slots keep
     # zeros with valid = False, and the keys of step t are those a scan would use. Steps
     # run in blocks (a scan inside a while loop), so the buffer is written once per block.
-    block = _block_length(num_steps)
+    block = block_length(num_steps)
     _, _, example = jax.eval_shape(one_step, carry, alive0, keys[0])
     buffer = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
     block_keys = keys.reshape((num_steps // block, block) + keys.shape[1:])
@@ -140,11 +141,6 @@ def rollout(
     last = batch.valid[-1] & ~batch.terminated[-1] & ~batch.truncated[-1]
     batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | last))
     return carry, batch
-
-
-def _block_length(num_steps: int, largest: int = 32) -> int:
-    """The largest divisor of ``num_steps`` that is at most ``largest``."""
-    return max(d for d in range(1, min(largest, num_steps) + 1) if num_steps % d == 0)
 
 
 class EpisodeSummary(NamedTuple):

@@ -64,3 +64,28 @@ def test_reward_to_go_terminal_and_truncation() -> None:
 def test_episode_return_broadcasts_each_episodes_total() -> None:
     ret = episode_return(R, TERM, TRUNC, 1.0)
     np.testing.assert_allclose(ret, [1.3, 1.3, 1.3, 2.0, 2.0, 1.0], atol=1e-6)
+
+
+def test_reinforce_weights_bootstrap_only_truncated_episodes() -> None:
+    """Two one-episode environments of 3 steps: one terminated, one cut by the time limit."""
+    from pgjax.algos import step_weights
+    from pgjax.types import EpisodeInfo, Transition
+
+    t, b = 3, 2
+    zeros = jnp.zeros((t, b))
+    term = jnp.zeros((t, b), bool).at[2, 0].set(True)
+    trunc = jnp.zeros((t, b), bool).at[2, 1].set(True)
+    batch = Transition(
+        obs=jnp.zeros((t, b, 1)), action=jnp.zeros((t, b), jnp.int32), reward=jnp.ones((t, b)),
+        terminated=term, truncated=trunc, final_obs=jnp.zeros((t, b, 1)),
+        valid=jnp.ones((t, b), bool), log_prob=zeros,
+        episode=EpisodeInfo(jnp.zeros((t, b), bool), zeros, jnp.zeros((t, b), jnp.int32)),
+        info={},
+    )
+    final_value = jnp.full((t, b), 10.0)  # V(final_obs) = 10 everywhere
+    w, disc = step_weights(batch, 0.5, "reward_to_go", final_value, discount_weights=True)
+    np.testing.assert_allclose(w[:, 0], [1.75, 1.5, 1.0])  # terminated: no bootstrap
+    np.testing.assert_allclose(w[:, 1], [1.75 + 1.25, 1.5 + 2.5, 1.0 + 5.0])  # + gamma^k V
+    np.testing.assert_allclose(disc[:, 0], [1.0, 0.5, 0.25])
+    whole, _ = step_weights(batch, 0.5, "return")
+    np.testing.assert_allclose(whole, jnp.full((t, b), 1.75))

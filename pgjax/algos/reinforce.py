@@ -34,7 +34,7 @@ from pgjax.algos.common import (
 )
 from pgjax.envs.core import Environment, EnvSpec
 from pgjax.nets import Network, make_policy, make_value
-from pgjax.ops import global_norm, masked_mean
+from pgjax.ops import block_length, global_norm, masked_mean
 from pgjax.returns import episode_return, episode_start_index, reward_to_go
 from pgjax.rollout import reset_batch, rollout, training_env
 from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
@@ -408,15 +408,22 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
         xs = (batch.obs, batch.action, w, disc, batch.valid)
         num_steps = batch.reward.shape[0]
 
-        # Valid steps form a prefix in episode mode: stop at the first all-padding step.
+        # Valid steps form a prefix in episode mode: stop at the first block that starts
+        # with padding only (masked steps inside a block leave the state unchanged).
+        block = block_length(num_steps)
+
         def cond(c: tuple[Array, ReinforceState, Array]) -> Array:
-            t = c[0]
-            return (t < num_steps) & jnp.any(batch.valid[jnp.minimum(t, num_steps - 1)])
+            i = c[0]
+            first = jnp.minimum(i * block, num_steps - 1)
+            return (i < num_steps // block) & jnp.any(batch.valid[first])
 
         def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
-            t, s, norm = c
-            s, g = body(s, jax.tree.map(lambda x: x[t], xs))
-            return t + 1, s, jnp.maximum(norm, g)
+            i, s, norm = c
+            chunk = jax.tree.map(
+                lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
+            )
+            s, norms = jax.lax.scan(body, s, chunk)
+            return i + 1, s, jnp.maximum(norm, jnp.max(norms))
 
         _, new, max_norm = jax.lax.while_loop(
             cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((), jnp.float32))
