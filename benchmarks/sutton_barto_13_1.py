@@ -57,7 +57,7 @@ def main() -> None:
     plot_curves(Path(args.out) / "sutton_barto_13_1.png", curves, "episode",
                 f"total reward per episode (mean of {runs} runs)",
                 "REINFORCE on the short corridor (Sutton & Barto Fig. 13.1)",
-                hline=(CORRIDOR_V_STAR, "v*(s0)"))
+                hline=(CORRIDOR_V_STAR, "v*(s0)"), band="sem")
 
 
 if __name__ == "__main__":

@@ -56,7 +56,7 @@ def main() -> None:
     plot_curves(Path(args.out) / "sutton_barto_13_2.png", curves, "episode",
                 f"total reward per episode (mean of {runs} runs)",
                 "REINFORCE with baseline (Sutton & Barto Fig. 13.2)",
-                hline=(CORRIDOR_V_STAR, "v*(s0)"))
+                hline=(CORRIDOR_V_STAR, "v*(s0)"), band="sem")
 
 
 if __name__ == "__main__":

@@ -103,15 +103,19 @@ def plot_curves(
     ylabel: str,
     title: str = "",
     hline: tuple[float, str] | None = None,
+    band: str = "std",
 ) -> None:
-    """Plot mean curves with a band of +-1 std over runs and save a PNG.
+    """Plot mean curves with a band over runs (+-1 std, or +-1 standard error) as a PNG.
 
     Args:
         path: PNG path.
         curves: label -> ``(x[N], y[runs, N])`` (NaNs ignored).
         xlabel, ylabel, title: labels.
         hline: optional ``(y, label)`` dashed reference line.
+        band: ``"std"`` (spread of the runs) or ``"sem"`` (standard error of the mean).
     """
+    if band not in ("std", "sem"):
+        raise ValueError(f"band={band!r} is not one of ['std', 'sem']")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -127,6 +131,8 @@ def plot_curves(
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(y, axis=0)
                 std = np.nanstd(y, axis=0)
+                if band == "sem":
+                    std = std / np.sqrt(np.maximum(np.sum(np.isfinite(y), axis=0), 1))
         ax.plot(x, mean, label=label)
         if y.shape[0] > 1:
             ax.fill_between(x, mean - std, mean + std, alpha=0.2)

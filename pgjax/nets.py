@@ -94,7 +94,10 @@ def _linear(obs_ndim: int, out_size: int, init_weights: Sequence[float] | None) 
         return {"w": w}
 
     def apply(params: Params, obs: Array) -> Array:
-        return _flat(obs, obs_ndim) @ params["w"]
+        # A broadcast multiply-sum rather than a matmul: under vmap over runs a matmul
+        # becomes thousands of tiny batched GEMMs, which XLA on CPU runs one by one.
+        x = _flat(obs, obs_ndim)
+        return jnp.sum(x[..., :, None] * params["w"], axis=-2)
 
     return Network(init, apply)
 

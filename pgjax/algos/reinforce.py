@@ -365,13 +365,15 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
         w, disc = step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
 
         def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
+            # Returns per-step sums [grad norm, policy loss, entropy, baseline loss].
             obs, action, w_t, disc_t, valid = xs
             any_valid = jnp.any(valid)
             mean_w, count = s.mean_weight, s.num_weights
             vp, v_opt = s.baseline_params, s.baseline_opt_state
+            v_loss = jnp.zeros(())
             if learned:
                 b = value.apply(vp, obs)
-                g = jax.grad(value_loss)(vp, obs, w_t, valid)
+                v_loss, g = jax.value_and_grad(value_loss)(vp, obs, w_t, valid)
                 upd, v_opt_new = value_tx(hparams).update(g, v_opt, vp)
                 vp_new = optax.apply_updates(vp, upd)
                 vp, v_opt = jax.tree.map(
@@ -388,13 +390,13 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
                 b = jnp.zeros_like(w_t)
             adv = jax.lax.stop_gradient(disc_t * (w_t - b))
 
-            def loss_fn(pp: Any) -> Array:
+            def loss_fn(pp: Any) -> tuple[Array, tuple[Array, Array]]:
                 dist = policy.apply(pp, obs)
                 pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0))
                 ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0))
-                return (pg - hparams.entropy_coef * ent) / num_episodes
+                return (pg - hparams.entropy_coef * ent) / num_episodes, (pg, ent)
 
-            grads = jax.grad(loss_fn)(s.policy_params)
+            grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(s.policy_params)
             upd, p_opt_new = policy_tx(hparams).update(grads, s.policy_opt_state,
                                                        s.policy_params)
             pp_new = optax.apply_updates(s.policy_params, upd)
@@ -403,7 +405,8 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
                 (pp_new, p_opt_new),
                 (s.policy_params, s.policy_opt_state),
             )
-            return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), global_norm(grads)
+            sums = jnp.stack([global_norm(grads), pg, ent, v_loss * jnp.any(valid)])
+            return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), sums
 
         xs = (batch.obs, batch.action, w, disc, batch.valid)
         num_steps = batch.reward.shape[0]
@@ -418,27 +421,27 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             return (i < num_steps // block) & jnp.any(batch.valid[first])
 
         def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
-            i, s, norm = c
+            i, s, acc = c
             chunk = jax.tree.map(
                 lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
             )
-            s, norms = jax.lax.scan(body, s, chunk)
-            return i + 1, s, jnp.maximum(norm, jnp.max(norms))
+            s, sums = jax.lax.scan(body, s, chunk)
+            acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()), acc[1:] + sums[:, 1:]
+                                   .sum(0)])
+            return i + 1, s, acc
 
-        _, new, max_norm = jax.lax.while_loop(
-            cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((), jnp.float32))
+        # Metrics are summed inside the loop: evaluating the policy on the whole padded
+        # batch afterwards would cost more than the updates themselves.
+        _, new, acc = jax.lax.while_loop(
+            cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((4,), jnp.float32))
         )
-        ent = masked_mean(policy.apply(state.policy_params, batch.obs).entropy(), batch.valid)
-        v_loss = (
-            value_loss(state.baseline_params, batch.obs, w, batch.valid)
-            if learned
-            else jnp.zeros(())
-        )
+        num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
+        num_updates = jnp.maximum(jnp.sum(jnp.any(batch.valid, axis=1)), 1).astype(jnp.float32)
         metrics = {
-            "policy_loss": -jnp.mean(surrogate(policy, state.policy_params, batch, disc * w)),
-            "baseline_loss": v_loss,
-            "entropy": ent,
-            "grad_norm": max_norm,
+            "policy_loss": acc[1] / num_episodes,
+            "baseline_loss": acc[3] / num_updates,
+            "entropy": acc[2] / num_valid,
+            "grad_norm": acc[0],
         }
         return new, metrics
 
