@@ -297,14 +297,20 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
     def value_loss(vp: Any, obs: Any, targets: Array, mask: Array) -> Array:
         return 0.5 * masked_mean((value.apply(vp, obs) - targets) ** 2, mask)
 
+    def weights(
+        state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+    ) -> tuple[Array, Array]:
+        """Step weights and gamma^t factors; truncated steps bootstrap from the baseline."""
+        fv = None
+        if learned and cfg.bootstrap_truncated:
+            fv = jax.lax.stop_gradient(value.apply(state.baseline_params, batch.final_obs))
+        return step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
+
     def batch_update(
         state: ReinforceState, batch: Transition, hparams: ReinforceHParams
     ) -> tuple[ReinforceState, Metrics]:
         num_episodes = batch.reward.shape[1]
-        fv = None
-        if learned and cfg.bootstrap_truncated:
-            fv = jax.lax.stop_gradient(value.apply(state.baseline_params, batch.final_obs))
-        w, disc = step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
+        w, disc = weights(state, batch, hparams)
         if learned:
             b = value.apply(state.baseline_params, batch.obs)
         elif cfg.baseline == "average":
@@ -359,10 +365,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
         state: ReinforceState, batch: Transition, hparams: ReinforceHParams
     ) -> tuple[ReinforceState, Metrics]:
         num_episodes = batch.reward.shape[1]
-        fv = None
-        if learned and cfg.bootstrap_truncated:
-            fv = value.apply(state.baseline_params, batch.final_obs)
-        w, disc = step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
+        w, disc = weights(state, batch, hparams)
 
         def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
             # Returns per-step sums [grad norm, policy loss, entropy, baseline loss].

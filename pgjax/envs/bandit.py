@@ -28,6 +28,25 @@ def _one_step_model(rewards: Array) -> TabularModel:
     )
 
 
+class OneStepGame(TabularEnv):
+    """A one-step episode on the constant observation ``[1.0]``: act once, then terminal.
+
+    Subclasses give the expected reward of each action (``expected_rewards``) and may
+    sample rewards around it (``sample_reward``).
+    """
+
+    def expected_rewards(self, params: Any) -> Array:
+        """``[A]`` expected reward of each action."""
+        raise NotImplementedError
+
+    @property
+    def observation_space(self) -> Box:
+        return Box(1.0, 1.0, (1,))
+
+    def model(self, params: Any) -> TabularModel:
+        return _one_step_model(self.expected_rewards(params))
+
+
 @struct.dataclass
 class BanditParams:
     """Mean reward of each arm ``q_star`` (``[k]``) and the reward noise std."""
@@ -36,7 +55,7 @@ class BanditParams:
     reward_std: float = 1.0
 
 
-class Bandit(TabularEnv):
+class Bandit(OneStepGame):
     """k-armed bandit with Gaussian rewards ``N(q_star[a], reward_std^2)``; one-step episodes.
 
     The observation is the constant ``[1.0]``. ``info["optimal_action"]`` says whether the
@@ -64,15 +83,11 @@ class Bandit(TabularEnv):
         return self._default
 
     @property
-    def observation_space(self) -> Box:
-        return Box(1.0, 1.0, (1,))
-
-    @property
     def action_space(self) -> Discrete:
         return Discrete(self.num_arms)
 
-    def model(self, params: BanditParams) -> TabularModel:
-        return _one_step_model(jnp.asarray(params.q_star, jnp.float32))
+    def expected_rewards(self, params: BanditParams) -> Array:
+        return jnp.asarray(params.q_star)
 
     def sample_reward(
         self,
@@ -105,7 +120,7 @@ class RPSParams:
     opponent: Array
 
 
-class RockPaperScissors(TabularEnv):
+class RockPaperScissors(OneStepGame):
     """One round of rock-paper-scissors against an opponent with a fixed mixed strategy.
 
     Reward +1 win, 0 draw, -1 loss; observation ``[1.0]``. Against the uniform opponent every
@@ -128,15 +143,11 @@ class RockPaperScissors(TabularEnv):
         return self._default
 
     @property
-    def observation_space(self) -> Box:
-        return Box(1.0, 1.0, (1,))
-
-    @property
     def action_space(self) -> Discrete:
         return Discrete(3)
 
-    def model(self, params: RPSParams) -> TabularModel:
-        return _one_step_model(PAYOFF @ params.opponent)
+    def expected_rewards(self, params: RPSParams) -> Array:
+        return PAYOFF @ params.opponent
 
     def sample_reward(
         self,
