@@ -118,3 +118,37 @@ def episode_return(
     """
     g = reward_to_go(rewards, terminated, truncated, gamma, final_value)
     return g[episode_start_index(terminated, truncated)]
+
+
+def nstep_returns(
+    rewards: Array,
+    terminated: Array,
+    truncated: Array,
+    next_value: Array,
+    gamma: float | Array,
+    n: int,
+) -> Array:
+    """n-step returns ``G_t = r_t + ... + gamma^(k-1) r_(t+k-1) + gamma^k V(s_(t+k))``.
+
+    The sum stops early at an episode end: a terminated step adds nothing after it, a
+    truncated step bootstraps from ``V(final_obs)``; the last step of the segment
+    bootstraps from ``next_value[T - 1]``.
+
+    Args:
+        rewards, terminated, truncated: ``[T]``.
+        next_value: ``[T]`` ``V(final_obs_t)``, the value of the state each step reached.
+        gamma: discount.
+        n: number of steps (static, >= 1).
+
+    Returns:
+        ``[T]`` returns.
+    """
+    if int(n) < 1:
+        raise ValueError(f"n={n!r} must be at least 1 step")
+    cut = truncated.at[-1].set(True)  # the segment end acts as a cut for bootstrapping
+    g = rewards + gamma * jnp.where(terminated, 0.0, next_value)
+    for _ in range(int(n) - 1):
+        following = jnp.concatenate([g[1:], g[-1:]])
+        bootstrap = jnp.where(cut, next_value, following)
+        g = rewards + gamma * jnp.where(terminated, 0.0, bootstrap)
+    return g

@@ -318,6 +318,8 @@ def make_train(
     if int(cfg.eval_episodes) < 0:
         raise ValueError(f"eval_episodes={cfg.eval_episodes!r} must be >= 0")
     trainer = Trainer(env, env_params, learner, cfg)
+    if learner.check_rollout is not None:
+        learner.check_rollout(trainer.num_envs, trainer.num_steps)
     if trainer.num_iterations < 1:
         raise ValueError(
             f"total_steps={cfg.total_steps!r} is smaller than one rollout of num_envs x "

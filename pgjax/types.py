@@ -90,9 +90,12 @@ class Learner(NamedTuple):
         update: ``update(state, batch: Transition[T, B], key, hparams) -> (state, metrics)``.
         rollout_mode: ``"episodes"`` (each update sees whole episodes, started afresh) or
             ``"stream"`` (environments continue across updates).
+        check_rollout: optional ``check_rollout(num_envs, num_steps)`` that raises
+            ``ValueError`` for a rollout shape the learner cannot use.
     """
 
     init: Any
     act: Any
     update: Any
     rollout_mode: str = "episodes"
+    check_rollout: Any = None

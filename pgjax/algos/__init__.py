@@ -8,6 +8,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from pgjax.algos.ppo import (
+    ActorCriticConfig,
+    ActorCriticHParams,
+    ActorCriticState,
+    clipped_surrogate,
+    explained_variance,
+    make_actor_critic,
+    normalize_advantages,
+)
 from pgjax.algos.reinforce import (
     GradientEstimate,
     ReinforceConfig,
@@ -67,6 +76,19 @@ def registered_algos() -> dict[str, str]:
     return {name: spec.description for name, spec in sorted(_ALGOS.items())}
 
 
+def build_learner(spec: AlgoSpec, env_spec: EnvSpec, config: Any, train: TrainConfig,
+                  num_steps: int) -> Learner:
+    """Build an algorithm's learner, filling the settings it takes from the loop config.
+
+    For the actor-critic family this sets ``num_envs`` and ``total_updates`` (for learning
+    rate annealing) from ``train`` and the rollout length ``num_steps``.
+    """
+    if isinstance(config, ActorCriticConfig):
+        updates = int(train.total_steps) // max(1, int(train.num_envs) * int(num_steps))
+        config = dataclasses.replace(config, num_envs=int(train.num_envs), total_updates=updates)
+    return spec.make(env_spec, config)
+
+
 def apply_settings(
     spec: AlgoSpec, settings: dict[str, Any]
 ) -> tuple[Any, Any, TrainConfig]:
@@ -120,8 +142,49 @@ register_algo(
     ),
 )
 
+_PPO_TRAIN = TrainConfig(num_envs=4, num_steps=128, total_steps=500_000, eval_episodes=20)
+register_algo(
+    "ppo",
+    AlgoSpec(
+        make_actor_critic,
+        ActorCriticConfig(objective="clip"),
+        ActorCriticHParams(),
+        _PPO_TRAIN,
+        "PPO with the clipped surrogate, GAE, minibatch epochs (Schulman et al. 2017).",
+    ),
+)
+register_algo(
+    "ppo_kl",
+    AlgoSpec(
+        make_actor_critic,
+        ActorCriticConfig(objective="kl_penalty"),
+        ActorCriticHParams(),
+        _PPO_TRAIN,
+        "PPO with the adaptive KL penalty objective.",
+    ),
+)
+register_algo(
+    "a2c",
+    AlgoSpec(
+        make_actor_critic,
+        ActorCriticConfig(objective="a2c", num_epochs=1, num_minibatches=1,
+                          normalize_advantages=False, anneal_lr=False),
+        ActorCriticHParams(learning_rate=7e-4, gae_lambda=1.0, entropy_coef=0.01),
+        TrainConfig(num_envs=16, num_steps=8, total_steps=500_000, eval_episodes=20),
+        "A2C: synchronous advantage actor-critic over parallel environments.",
+    ),
+)
+
 __all__ = [
+    "ActorCriticConfig",
+    "ActorCriticHParams",
+    "ActorCriticState",
     "AlgoSpec",
+    "build_learner",
+    "clipped_surrogate",
+    "explained_variance",
+    "make_actor_critic",
+    "normalize_advantages",
     "GradientEstimate",
     "ReinforceConfig",
     "ReinforceHParams",

@@ -18,6 +18,7 @@ from pgjax.envs.cartpole import CartPole
 from pgjax.envs.core import Environment
 from pgjax.envs.corridor import ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld
+from pgjax.envs.probes import PROBES
 from pgjax.envs.wrappers import TimeLimit
 
 EnvFactory = Callable[..., tuple[Environment, Any]]
@@ -96,3 +97,5 @@ register(
 )
 register("RockPaperScissors-v0", _builder(RockPaperScissors, None))
 register("CartPole-v1", _builder(CartPole, 500))
+for _probe in PROBES:
+    register(_probe.name, _builder(_probe, None))
