@@ -14,7 +14,7 @@ class RunningStats(NamedTuple):
 
     mean: Array
     var: Array
-    count: Array
+    weight: Array
 
 
 def init_stats(shape: tuple[int, ...]) -> RunningStats:
@@ -29,10 +29,10 @@ def update_stats(stats: RunningStats, x: Array, mask: Array | None = None) -> Ru
     n = jnp.sum(w)
     batch_mean = jnp.sum(wx * x, axis=0) / jnp.maximum(n, 1.0)
     batch_var = jnp.sum(wx * (x - batch_mean) ** 2, axis=0) / jnp.maximum(n, 1.0)
-    total = stats.count + n
+    total = stats.weight + n
     delta = batch_mean - stats.mean
     mean = stats.mean + delta * n / total
-    m2 = stats.var * stats.count + batch_var * n + delta**2 * stats.count * n / total
+    m2 = stats.var * stats.weight + batch_var * n + delta**2 * stats.weight * n / total
     new = RunningStats(mean, m2 / total, total)
     empty = n == 0
     return RunningStats(*(jnp.where(empty, a, b) for a, b in zip(stats, new, strict=True)))

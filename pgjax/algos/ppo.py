@@ -222,7 +222,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         a = dist.mode() if deterministic else dist.sample(key)
         return a, dist.log_prob(a)
 
-    def scale_rewards(state: ActorCriticState, batch: Transition, gamma: Array
+    def scale_rewards(state: ActorCriticState, batch: Transition, gamma: float | Array
                       ) -> tuple[Array, RunningStats, Array]:
         def body(acc: Array, xs: tuple[Array, Array]) -> tuple[Array, Array]:
             r, done = xs

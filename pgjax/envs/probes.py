@@ -32,8 +32,8 @@ class ProbeParams:
     gamma: float = 0.99
 
 
-def _model(transitions: list[list[list[float]]], rewards: list[list[float]], start: list[float],
-           obs: list[list[float]], terminal: list[bool], gamma: Any) -> TabularModel:
+def _model(transitions: Any, rewards: Any, start: Any, obs: Any, terminal: Any, gamma: Any
+           ) -> TabularModel:
     return TabularModel(
         transitions=jnp.asarray(transitions, jnp.float32),
         rewards=jnp.asarray(rewards, jnp.float32),
