@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 DEFAULT_ENV = "CartPole-v1"
-DEFAULT_ALGO = "reinforce_baseline"
+DEFAULT_ALGO = "ppo"
 
 
 def parse_value(text: str) -> Any:
@@ -46,6 +46,21 @@ def parse_settings(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+def parse_sweeps(items: Sequence[str]) -> dict[str, list[float]]:
+    """``["lr=1e-4,3e-4"]`` to ``{"lr": [1e-4, 3e-4]}``; ``ValueError`` when malformed."""
+    out: dict[str, list[float]] = {}
+    for item in items:
+        key, _, text = item.partition("=")
+        try:
+            vals = [float(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            vals = []
+        if not key.strip() or not vals:
+            raise ValueError(f"--sweep {item!r} must have the form key=v1,v2,... with numbers")
+        out[key.strip()] = vals
+    return out
+
+
 def _to_json(x: Any) -> Any:
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         return {f.name: _to_json(getattr(x, f.name)) for f in dataclasses.fields(x)}
@@ -66,7 +81,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     import jax
 
     import pgjax
+    from pgjax.algos import build_learner
     from pgjax.callbacks import ProgressBar, metrics_rows, plot_curves, write_csv, write_jsonl
+    from pgjax.train import sweep_grid
 
     # Everything is checked before anything is compiled.
     settings = parse_settings(args.set or [])
@@ -77,9 +94,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     config, hparams, train_cfg = pgjax.apply_settings(algo, settings)
     if args.seeds < 1:
         raise ValueError(f"--seeds={args.seeds} must be at least 1")
-    learner = algo.make(env.spec, config)
+    sweeps = parse_sweeps(args.sweep or [])
+    if sweeps:
+        hparams, combos = sweep_grid(hparams, sweeps, args.seeds)
+    else:
+        combos = [{}]
     hparams.validate()
+    learner = build_learner(algo, env.spec, config, train_cfg)
     trainer = pgjax.make_train(env, env_params, learner, train_cfg)
+    num_runs = len(combos) * args.seeds
     out = Path(args.out or f"runs/{args.env}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
     if out.exists() and (out / "metrics.jsonl").exists() and not args.overwrite:
         raise ValueError(
@@ -93,6 +116,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "seed": args.seed,
         "settings": settings,
+        "sweep": sweeps,
         "learner_config": _to_json(config),
         "hparams": _to_json(hparams),
         "train_config": _to_json(train_cfg),
@@ -101,13 +125,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     }
     (out / "config.json").write_text(json.dumps(record, indent=2))
     print(
-        f"pgjax: {args.algo} on {args.env}, {args.seeds} seed(s), {trainer.num_iterations} "
+        f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
+        f"seed(s), {trainer.num_iterations} "
         f"iterations of {trainer.num_envs} envs x {trainer.num_steps} steps; output {out}",
         file=sys.stderr,
     )
     bar = None if args.quiet else ProgressBar()
     result, timing = trainer.fit(
-        jax.random.key(args.seed), hparams, num_seeds=args.seeds, callback=bar
+        jax.random.key(args.seed), hparams, num_seeds=num_runs,
+        hparams_axis=0 if sweeps else None, callback=bar,
     )
     metrics = {k: np.asarray(v) for k, v in result.metrics.items()}
     rows = metrics_rows(metrics, trainer.steps_per_iteration)
@@ -121,22 +147,33 @@ def cmd_train(args: argparse.Namespace) -> int:
         "mean episode return",
         f"{args.algo} on {args.env}",
     )
-    eval_returns = np.asarray(result.eval_returns)
-    per_seed = eval_returns.mean(axis=-1) if eval_returns.size else np.array([np.nan])
+    eval_returns = np.asarray(result.eval_returns).reshape(num_runs, -1)
+    per_run = eval_returns.mean(axis=-1) if eval_returns.size else np.full(num_runs, np.nan)
+    per_config = per_run.reshape(len(combos), args.seeds)
+    configs = [
+        {"hparams": combo, "eval_mean": float(np.mean(r)), "eval_std": float(np.std(r)),
+         "eval_per_seed": r.tolist()}
+        for combo, r in zip(combos, per_config, strict=True)
+    ]
+    best = int(np.nanargmax(per_config.mean(axis=1))) if np.isfinite(per_config).any() else 0
     summary = {
-        "eval_mean_return": float(np.mean(per_seed)),
-        "eval_return_per_seed": per_seed.tolist(),
-        "eval_episodes": int(eval_returns.shape[-1]) if eval_returns.size else 0,
-        "final_train_return": float(np.nanmean(metrics["episode_return"][:, -10:])),
+        "eval_mean_return": float(np.mean(per_run)),
+        "eval_episodes": int(eval_returns.shape[-1]),
+        "configs": configs,
+        "best_config": configs[best],
+        "final_train_return": float(np.nanmean(metrics["episode_return"][..., -10:])),
         **timing,
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    for i, c in enumerate(configs):
+        mark = " <- best" if (sweeps and i == best) else ""
+        label = ", ".join(f"{k}={v:g}" for k, v in c["hparams"].items()) or "defaults"
+        print(f"{label}: greedy return {c['eval_mean']:.1f} +- {c['eval_std']:.1f} over "
+              f"{args.seeds} seed(s) (per seed {np.round(c['eval_per_seed'], 1).tolist()}){mark}")
     print(
-        f"greedy evaluation: mean return {summary['eval_mean_return']:.1f} over "
-        f"{summary['eval_episodes']} episodes x {args.seeds} seed(s) "
-        f"(per seed {np.round(per_seed, 1).tolist()}); compile {timing['compile_s']:.1f}s, "
-        f"run {timing['run_s']:.1f}s, {timing['env_steps_per_s']:,.0f} env steps/s; "
-        f"wrote {out}/",
+        f"greedy evaluation over {summary['eval_episodes']} episodes per run; compile "
+        f"{timing['compile_s']:.1f}s, run {timing['run_s']:.1f}s, "
+        f"{timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/"
     )
     return 0
 
@@ -167,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seeds", type=int, default=1, help="seeds trained at once with vmap")
     train.add_argument("--seed", type=int, default=0, help="base PRNG seed")
     train.add_argument("--steps", type=int, default=None, help="budget of env-step slots")
+    train.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
+                       help="vmap a grid over a numeric hyperparameter (repeatable)")
     train.add_argument("--set", action="append", metavar="KEY=VALUE",
                        help="override a learner, hyperparameter or loop setting (repeatable)")
     train.add_argument("--out", default=None,

@@ -124,3 +124,22 @@ class DiagGaussian:
 
 
 Distribution = Categorical | DiagGaussian
+
+
+def kl_divergence(p: Categorical | DiagGaussian, q: Categorical | DiagGaussian) -> Array:
+    """``KL(p || q)`` in closed form for two distributions of the same kind, ``[...]``.
+
+    For squashed Gaussians this is the KL of the underlying Gaussians (tanh is a
+    bijection, so the two agree).
+    """
+    if isinstance(p, Categorical) and isinstance(q, Categorical):
+        lp, lq = p.log_probs, q.log_probs
+        return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
+    if isinstance(p, DiagGaussian) and isinstance(q, DiagGaussian):
+        ls_p = jnp.broadcast_to(p.log_std, p.mean.shape)
+        ls_q = jnp.broadcast_to(q.log_std, q.mean.shape)
+        var_p, var_q = jnp.exp(2 * ls_p), jnp.exp(2 * ls_q)
+        terms = ls_q - ls_p + (var_p + (p.mean - q.mean) ** 2) / (2 * var_q) - 0.5
+        return jnp.sum(terms, axis=-1)
+    raise TypeError(f"kl_divergence needs two distributions of one kind, got {type(p)}, "
+                    f"{type(q)}")

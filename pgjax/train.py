@@ -36,6 +36,7 @@ from pgjax.rollout import training_env as _training_env
 from pgjax.types import Array, Learner, Metrics, PRNGKey
 
 _EVAL_STREAM = 2**31 - 1  # fold_in index of the evaluation key, never an iteration
+STREAM_STEPS = 128  # default rollout length of streaming learners
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,7 @@ class Trainer:
         elif self.episode_mode and env.max_episode_steps is not None:
             self.num_steps = int(env.max_episode_steps)
         else:
-            self.num_steps = 128
+            self.num_steps = STREAM_STEPS
         self.steps_per_iteration = self.num_envs * self.num_steps
         self.num_iterations = int(config.total_steps) // self.steps_per_iteration
         self.eval_max_steps = int(
@@ -347,3 +348,49 @@ def broadcast_hparams(hparams: Any, num_runs: int) -> Any:
         return arr
 
     return jax.tree.map(fix, hparams)
+
+
+def sweep_grid(
+    hparams: Any, values: dict[str, list[float]], num_seeds: int = 1
+) -> tuple[Any, list[dict[str, float]]]:
+    """Stack hyperparameters for a grid sweep: every combination, ``num_seeds`` runs each.
+
+    Args:
+        hparams: the base hyperparameters (a pytree dataclass).
+        values: ``{field: [v1, v2, ...]}``; only numeric hyperparameter fields can be swept
+            (settings that change shapes live in the static configs).
+        num_seeds: runs per combination.
+
+    Returns:
+        ``(stacked, combos)``: hyperparameters with a leading axis of
+        ``len(combos) * num_seeds`` runs (run ``i`` uses ``combos[i // num_seeds]``), and the
+        list of combinations.
+
+    Raises:
+        ValueError: for a field that is not a hyperparameter, or an empty list.
+    """
+    import dataclasses
+    import itertools
+
+    fields = [f.name for f in dataclasses.fields(hparams)]
+    for name, vals in values.items():
+        if name not in fields:
+            raise ValueError(
+                f"cannot sweep {name!r}: only numeric hyperparameters can be vmapped "
+                f"({', '.join(fields)}); settings that change shapes or loop lengths "
+                "(num_envs, num_steps, network sizes) need separate runs"
+            )
+        if not vals:
+            raise ValueError(f"sweep over {name!r} has no values")
+    names = list(values)
+    combos = [dict(zip(names, combo, strict=True))
+              for combo in itertools.product(*(values[n] for n in names))]
+    if int(num_seeds) < 1:
+        raise ValueError(f"num_seeds={num_seeds!r} must be at least 1")
+    num_runs = len(combos) * int(num_seeds)
+    stacked = broadcast_hparams(hparams, num_runs)
+    updates = {
+        n: jnp.repeat(jnp.asarray([c[n] for c in combos], jnp.float32), int(num_seeds))
+        for n in names
+    }
+    return stacked.replace(**updates), combos

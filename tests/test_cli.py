@@ -40,7 +40,7 @@ def test_train_writes_metrics_config_and_curve(tmp_path: Path,
     assert (out / "learning_curve.png").stat().st_size > 1000
     assert (out / "metrics.csv").read_text().startswith("run,iteration")
     summary = json.loads((out / "summary.json").read_text())
-    assert len(summary["eval_return_per_seed"]) == 2
+    assert len(summary["configs"]) == 1 and len(summary["configs"][0]["eval_per_seed"]) == 2
     # a second run into the same folder is refused and the first run's files are kept
     before = (out / "metrics.jsonl").read_text()
     assert main(["train", "--env", "ShortCorridor-v0", "--out", str(out)]) == 2
@@ -59,6 +59,11 @@ def test_train_writes_metrics_config_and_curve(tmp_path: Path,
         (["train", "--set", "nonsense=1"], "unknown setting(s) ['nonsense']"),
         (["train", "--set", "novalue"], "must have the form key=value"),
         (["train", "--seeds", "0"], "--seeds=0 must be at least 1"),
+        (["train", "--sweep", "num_envs=4,8"], "cannot sweep 'num_envs'"),
+        (["train", "--sweep", "learning_rate="], "must have the form key=v1,v2"),
+        (["train", "--set", "num_minibatches=3"], "num_minibatches=3 does not divide"),
+        (["train", "--set", "gae_lambda=1.5"], "gae_lambda=1.5 is outside"),
+        (["train", "--set", "clip_eps=0"], "clip_eps=0.0 is outside"),
     ],
 )
 def test_bad_input_fails_before_training(argv: list[str], message: str, tmp_path: Path,
@@ -72,3 +77,21 @@ def test_bad_input_fails_before_training(argv: list[str], message: str, tmp_path
 def test_parse_settings_types() -> None:
     s = parse_settings(["a=1", "b=0.5", "c=true", "d=32,32", "e=adam", "f=None"])
     assert s == {"a": 1, "b": 0.5, "c": True, "d": (32, 32), "e": "adam", "f": None}
+
+
+def test_sweep_reports_each_config_and_the_best(tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    code = main(["train", "--env", "CartPole-v1", "--algo", "ppo", "--seeds", "2",
+                 "--sweep", "learning_rate=1e-3,3e-4", "--steps", "2048",
+                 "--set", "eval_episodes=2", "--out", str(out), "--quiet"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "learning_rate=0.001" in printed and "<- best" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert [c["hparams"]["learning_rate"] for c in summary["configs"]] == pytest.approx(
+        [1e-3, 3e-4])
+    means = [c["eval_mean"] for c in summary["configs"]]
+    assert summary["best_config"]["eval_mean"] == max(means)
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert {r["run"] for r in rows} == {0, 1, 2, 3}

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from pgjax.algos.online_ac import OnlineACConfig, OnlineACHParams, make_online_actor_critic
 from pgjax.algos.ppo import (
     ActorCriticConfig,
     ActorCriticHParams,
@@ -28,8 +29,15 @@ from pgjax.algos.reinforce import (
     step_weights,
     surrogate,
 )
+from pgjax.algos.trpo import (
+    TRPOConfig,
+    TRPOHParams,
+    conjugate_gradient,
+    fisher_vector_product,
+    make_trpo,
+)
 from pgjax.envs.core import EnvSpec
-from pgjax.train import TrainConfig
+from pgjax.train import STREAM_STEPS, TrainConfig
 from pgjax.types import Learner
 
 
@@ -76,16 +84,20 @@ def registered_algos() -> dict[str, str]:
     return {name: spec.description for name, spec in sorted(_ALGOS.items())}
 
 
-def build_learner(spec: AlgoSpec, env_spec: EnvSpec, config: Any, train: TrainConfig,
-                  num_steps: int) -> Learner:
+def build_learner(spec: AlgoSpec, env_spec: EnvSpec, config: Any, train: TrainConfig
+                  ) -> Learner:
     """Build an algorithm's learner, filling the settings it takes from the loop config.
 
-    For the actor-critic family this sets ``num_envs`` and ``total_updates`` (for learning
-    rate annealing) from ``train`` and the rollout length ``num_steps``.
+    The streaming learners keep one trace or return per environment, so ``num_envs`` is
+    copied from ``train``; PPO and A2C also get ``total_updates`` for learning-rate
+    annealing (the rollout length of streaming learners is ``train.num_steps`` or 128).
     """
+    num_steps = int(train.num_steps or STREAM_STEPS)
+    updates = int(train.total_steps) // max(1, int(train.num_envs) * num_steps)
     if isinstance(config, ActorCriticConfig):
-        updates = int(train.total_steps) // max(1, int(train.num_envs) * int(num_steps))
         config = dataclasses.replace(config, num_envs=int(train.num_envs), total_updates=updates)
+    elif isinstance(config, OnlineACConfig):
+        config = dataclasses.replace(config, num_envs=int(train.num_envs))
     return spec.make(env_spec, config)
 
 
@@ -175,7 +187,36 @@ register_algo(
     ),
 )
 
+register_algo(
+    "actor_critic",
+    AlgoSpec(make_online_actor_critic, OnlineACConfig(optimizer="adam", hidden_sizes=(32, 32),
+                                                      discount_weights=False),
+             OnlineACHParams(learning_rate=1e-3, value_learning_rate=3e-3),
+             TrainConfig(num_envs=16, num_steps=1, total_steps=400_000, eval_episodes=20),
+             "One-step actor-critic (S&B 13.5): online TD(0) critic, optional traces."),
+)
+register_algo(
+    "trpo",
+    AlgoSpec(make_trpo, TRPOConfig(method="trpo"), TRPOHParams(),
+             TrainConfig(num_envs=8, num_steps=256, total_steps=500_000, eval_episodes=20),
+             "TRPO: natural gradient by conjugate gradient, line search on the KL constraint."),
+)
+register_algo(
+    "npg",
+    AlgoSpec(make_trpo, TRPOConfig(method="npg"), TRPOHParams(),
+             TrainConfig(num_envs=8, num_steps=256, total_steps=500_000, eval_episodes=20),
+             "Natural policy gradient with a KL-normalised step (no line search)."),
+)
+
 __all__ = [
+    "OnlineACConfig",
+    "OnlineACHParams",
+    "make_online_actor_critic",
+    "TRPOConfig",
+    "TRPOHParams",
+    "conjugate_gradient",
+    "fisher_vector_product",
+    "make_trpo",
     "ActorCriticConfig",
     "ActorCriticHParams",
     "ActorCriticState",

@@ -1,0 +1,242 @@
+"""Natural policy gradient and TRPO: Fisher-vector products by autodiff, conjugate gradient.
+
+The Fisher matrix of the policy is the Hessian of the mean KL divergence from the old
+policy at the old parameters, so ``F v`` is a forward-over-reverse product
+(``jax.jvp`` of ``jax.grad`` of the KL), never a matrix. Conjugate gradient solves
+``F x = g``; the step ``beta x`` with ``beta = sqrt(2 delta / x.F x)`` has KL about
+``delta``. TRPO then backtracks (halving) until the real KL is within ``delta`` and the
+surrogate improves; NPG takes the step as is. The critic is fitted by Adam regression.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from jax.flatten_util import ravel_pytree
+
+from pgjax.algos.common import check_choice, check_hparams
+from pgjax.algos.ppo import explained_variance, normalize_advantages
+from pgjax.distributions import kl_divergence
+from pgjax.envs.core import EnvSpec
+from pgjax.nets import make_policy, make_value
+from pgjax.returns import gae
+from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
+
+
+def conjugate_gradient(
+    matvec: Callable[[Array], Array], b: Array, num_iterations: int = 10, tol: float = 1e-10
+) -> Array:
+    """Solve ``A x = b`` for symmetric positive definite ``A`` given by ``matvec``.
+
+    Args:
+        matvec: ``v -> A v`` on flat vectors ``[D]``.
+        b: ``[D]``.
+        num_iterations: at most this many iterations (static).
+        tol: stop once the squared residual is below this.
+
+    Returns:
+        ``x[D]``.
+    """
+
+    def body(_: int, c: tuple[Array, Array, Array, Array]) -> tuple[Array, Array, Array, Array]:
+        x, r, p, rr = c
+        active = rr > tol
+        ap = matvec(p)
+        alpha = rr / jnp.maximum(p @ ap, 1e-30)
+        x_new = x + alpha * p
+        r_new = r - alpha * ap
+        rr_new = r_new @ r_new
+        p_new = r_new + (rr_new / jnp.maximum(rr, 1e-30)) * p
+        pick = lambda a, b_: jnp.where(active, a, b_)  # noqa: E731
+        return pick(x_new, x), pick(r_new, r), pick(p_new, p), pick(rr_new, rr)
+
+    x0 = jnp.zeros_like(b)
+    x, *_ = jax.lax.fori_loop(0, num_iterations, body, (x0, b, b, b @ b))
+    return x
+
+
+def fisher_vector_product(kl_fn: Callable[[Array], Array], theta: Array, v: Array,
+                          damping: float | Array = 0.0) -> Array:
+    """``(F + damping I) v`` where ``F`` is the Hessian of ``kl_fn`` at ``theta`` (flat)."""
+    return jax.jvp(jax.grad(kl_fn), (theta,), (v,))[1] + damping * v
+
+
+@dataclass(frozen=True)
+class TRPOConfig:
+    """Static settings of TRPO / NPG.
+
+    Attributes:
+        method: ``"trpo"`` (line search on the KL constraint) or ``"npg"`` (no search).
+        cg_iterations: conjugate-gradient iterations.
+        line_search_steps: backtracking halvings tried by TRPO.
+        value_epochs, value_minibatches: critic regression per batch.
+        hidden_sizes, activation: the networks.
+    """
+
+    method: str = "trpo"
+    cg_iterations: int = 10
+    line_search_steps: int = 10
+    value_epochs: int = 5
+    value_minibatches: int = 4
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+
+    def validate(self) -> None:
+        check_choice("method", self.method, ("trpo", "npg"))
+        for name in ("cg_iterations", "line_search_steps", "value_epochs", "value_minibatches"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be at least 1")
+
+    def check_rollout(self, num_envs: int, num_steps: int) -> None:
+        if (num_envs * num_steps) % self.value_minibatches:
+            raise ValueError(
+                f"value_minibatches={self.value_minibatches} does not divide the batch of "
+                f"{num_envs} x {num_steps} = {num_envs * num_steps}"
+            )
+
+
+@struct.dataclass
+class TRPOHParams:
+    """Numeric hyperparameters of TRPO / NPG.
+
+    Attributes:
+        max_kl: trust-region size delta (> 0).
+        damping: added to the Fisher matrix (>= 0).
+        value_learning_rate: Adam step of the critic (> 0).
+        gamma, gae_lambda: returns and advantages, in [0, 1].
+    """
+
+    max_kl: float | Array = 0.01
+    damping: float | Array = 0.1
+    value_learning_rate: float | Array = 1e-3
+    gamma: float | Array = 0.99
+    gae_lambda: float | Array = 0.97
+
+    def validate(self) -> None:
+        inf = float("inf")
+        check_hparams(self, {
+            "max_kl": (0.0, inf, False, False),
+            "damping": (0.0, inf, True, False),
+            "value_learning_rate": (0.0, inf, False, False),
+            "gamma": (0.0, 1.0, True, True),
+            "gae_lambda": (0.0, 1.0, True, True),
+        })
+
+
+class TRPOState(NamedTuple):
+    policy_params: Any
+    value_params: Any
+    value_opt_state: Any
+
+
+def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
+    """Build TRPO or the natural policy gradient (``method="npg"``), streaming rollouts."""
+    cfg = config or TRPOConfig()
+    cfg.validate()
+    policy = make_policy(spec.observation_space, spec.action_space, "mlp", cfg.hidden_sizes,
+                         cfg.activation)
+    value = make_value(spec.observation_space, "mlp", cfg.hidden_sizes, cfg.activation)
+    dummy = spec.observation_space.dummy()
+
+    def value_tx(h: TRPOHParams) -> optax.GradientTransformation:
+        return optax.adam(h.value_learning_rate)
+
+    def init(key: PRNGKey, hparams: TRPOHParams) -> TRPOState:
+        k_pi, k_v = jax.random.split(key)
+        vp = value.init(k_v, dummy)
+        return TRPOState(policy.init(k_pi, dummy), vp, value_tx(hparams).init(vp))
+
+    def act(state: TRPOState, obs: Any, key: PRNGKey, deterministic: bool = False
+            ) -> tuple[Array, Array]:
+        dist = policy.apply(state.policy_params, obs)
+        a = dist.mode() if deterministic else dist.sample(key)
+        return a, dist.log_prob(a)
+
+    def update(state: TRPOState, batch: Transition, key: PRNGKey, hparams: TRPOHParams
+               ) -> tuple[TRPOState, Metrics]:
+        num_steps, num_envs = batch.reward.shape
+        n = num_steps * num_envs
+        values = value.apply(state.value_params, batch.obs)
+        next_values = value.apply(state.value_params, batch.final_obs)
+        adv = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, 0, None, None), out_axes=1)(
+            batch.reward, values, batch.terminated, batch.truncated, next_values,
+            next_values[-1], hparams.gamma, hparams.gae_lambda,
+        )
+        targets = (adv + values).reshape(n)
+        obs = batch.obs.reshape((n,) + batch.obs.shape[2:])
+        actions = batch.action.reshape((n,) + batch.action.shape[2:])
+        a = normalize_advantages(adv.reshape(n))
+        theta0, unravel = ravel_pytree(state.policy_params)
+        old = jax.lax.stop_gradient(policy.apply(state.policy_params, obs))
+        old_logp = old.log_prob(actions)
+
+        def surrogate(theta: Array) -> Array:
+            logp = policy.apply(unravel(theta), obs).log_prob(actions)
+            return jnp.mean(jnp.exp(logp - old_logp) * a)
+
+        def mean_kl(theta: Array) -> Array:
+            return jnp.mean(kl_divergence(old, policy.apply(unravel(theta), obs)))
+
+        g = jax.grad(surrogate)(theta0)
+        x = conjugate_gradient(
+            lambda v: fisher_vector_product(mean_kl, theta0, v, hparams.damping), g,
+            cfg.cg_iterations,
+        )
+        xfx = x @ fisher_vector_product(mean_kl, theta0, x, hparams.damping)
+        beta = jnp.sqrt(2.0 * hparams.max_kl / jnp.maximum(xfx, 1e-12))
+        full = beta * x
+        base = surrogate(theta0)
+        if cfg.method == "npg":
+            theta = theta0 + full
+            accepted = jnp.asarray(1.0)
+        else:
+            fracs = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=jnp.float32)
+            cands = theta0[None] + fracs[:, None] * full[None]
+            kls = jax.vmap(mean_kl)(cands)
+            gains = jax.vmap(surrogate)(cands) - base
+            ok = (kls <= hparams.max_kl * 1.5) & (gains > 0)
+            first = jnp.argmax(ok)
+            found = jnp.any(ok)
+            theta = jnp.where(found, cands[first], theta0)
+            accepted = jnp.where(found, fracs[first], 0.0)
+        new_policy = unravel(theta)
+
+        def v_loss(vp: Any, o: Array, t: Array) -> Array:
+            return 0.5 * jnp.mean((value.apply(vp, o) - t) ** 2)
+
+        def v_epoch(c: tuple[Any, Any], k: PRNGKey) -> tuple[tuple[Any, Any], Array]:
+            def step(c2: tuple[Any, Any], mb: tuple[Array, Array]) -> tuple[tuple[Any, Any],
+                                                                            Array]:
+                vp, opt = c2
+                loss, grads = jax.value_and_grad(v_loss)(vp, *mb)
+                upd, opt = value_tx(hparams).update(grads, opt, vp)
+                return (optax.apply_updates(vp, upd), opt), loss
+
+            perm = jax.random.permutation(k, n)
+            mbs = jax.tree.map(lambda y: y[perm].reshape((cfg.value_minibatches, -1)
+                                                         + y.shape[1:]), (obs, targets))
+            c, losses = jax.lax.scan(step, c, mbs)
+            return c, losses.mean()
+
+        (vp, v_opt), v_losses = jax.lax.scan(v_epoch, (state.value_params,
+                                                       state.value_opt_state),
+                                             jax.random.split(key, cfg.value_epochs))
+        metrics = {
+            "policy_gain": surrogate(theta) - base,
+            "kl": mean_kl(theta),
+            "step_fraction": accepted,
+            "value_loss": v_losses[-1],
+            "entropy": jnp.mean(old.entropy()),
+            "grad_norm": jnp.linalg.norm(g),
+            "explained_variance": explained_variance(values.reshape(n), targets),
+        }
+        return TRPOState(new_policy, vp, v_opt), metrics
+
+    return Learner(init=init, act=act, update=update, rollout_mode="stream",
+                   check_rollout=cfg.check_rollout)
