@@ -49,6 +49,22 @@ def _activation(name: str) -> Callable[[Array], Array]:
     return ACTIVATIONS[name]
 
 
+def orthogonal(scale: float) -> Callable[..., Array]:
+    """Flax's orthogonal initialiser, run one matrix at a time under ``vmap``.
+
+    Vmapping over seeds would otherwise batch the QR decomposition, and jaxlib's batched
+    LAPACK kernels fan out on the CPU thread pool: two of them running at once (actor and
+    critic) can each wait for the other's threads and deadlock on a 2-core machine.
+    """
+    base = nn.initializers.orthogonal(scale)
+
+    def init(key: PRNGKey, shape: Sequence[int], dtype: Any = jnp.float32) -> Array:
+        one = jax.custom_batching.sequential_vmap(lambda k: base(k, tuple(shape), dtype))
+        return cast(Array, one(key))
+
+    return init
+
+
 class _MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
@@ -59,8 +75,8 @@ class _MLP(nn.Module):
     def __call__(self, x: Array) -> Array:
         act = ACTIVATIONS[self.activation]
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
-        return nn.Dense(self.out_size, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+            x = act(nn.Dense(size, kernel_init=orthogonal(float(np.sqrt(2))))(x))
+        return nn.Dense(self.out_size, kernel_init=orthogonal(self.out_scale))(x)
 
 
 def _mlp(

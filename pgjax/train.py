@@ -239,7 +239,9 @@ class Trainer:
             run_fn = jax.vmap(run_fn, in_axes=(0, hparams_axis))
             finish_fn = jax.vmap(self.finish)
         t0 = time.perf_counter()
-        carry = jax.jit(init_fn)(key, hparams)
+        # The initial state is ready before the chunks are compiled and dispatched, so
+        # compile_s is compile time and no chunk waits on the pool for its inputs.
+        carry = jax.block_until_ready(jax.jit(init_fn)(key, hparams))
         compiled = jax.jit(run_fn).lower(carry, hparams).compile()
         compile_s = time.perf_counter() - t0
         chunks: list[Metrics] = []

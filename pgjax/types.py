@@ -92,6 +92,10 @@ class Learner(NamedTuple):
             ``"stream"`` (environments continue across updates).
         check_rollout: optional ``check_rollout(num_envs, num_steps)`` that raises
             ``ValueError`` for a rollout shape the learner cannot use.
+        distribution: ``distribution(state, obs[B, ...])`` the policy's action distribution,
+            with any observation normalisation applied as when acting.
+        value: ``value(state, obs[B, ...]) -> [B]`` the critic or baseline (``None`` if the
+            learner has none).
     """
 
     init: Any
@@ -99,3 +103,5 @@ class Learner(NamedTuple):
     update: Any
     rollout_mode: str = "episodes"
     check_rollout: Any = None
+    distribution: Any = None
+    value: Any = None

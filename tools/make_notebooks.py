@@ -112,6 +112,56 @@ def main() -> None:
     out = Path(__file__).resolve().parent.parent / "notebooks"
     out.mkdir(exist_ok=True)
     nbformat.write(build(CELLS_01), out / "01_policy_gradient_basics.ipynb")
+    nbformat.write(build(CELLS_02), out / "02_cartpole_ppo.ipynb")
+
+
+
+CELLS_02 = [
+    ("md", "# PPO on CartPole with pgjax\n\nTrain PPO, run 16 seeds and a learning-rate sweep "
+     "in one compiled call each, plot the curves with their spread, evaluate greedily, and "
+     "see what bootstrapping at a time limit changes."),
+    ("code", SETUP + '''
+from pgjax.algos import ActorCriticConfig, ActorCriticHParams, build_learner
+from pgjax.train import TrainConfig, sweep_grid'''),
+    ("md", "## 1. One run"),
+    ("code", '''env, params = pgjax.make("CartPole-v1")
+algo = pgjax.get_algo("ppo")
+loop = TrainConfig(num_envs=4, num_steps=128, total_steps=scaled(500_000, 4096), eval_episodes=20)
+learner = build_learner(algo, env.spec, algo.config, loop)
+trainer = pgjax.make_train(env, params, learner, loop)
+out, timing = trainer.fit(jax.random.key(0), algo.hparams, callback=pgjax.callbacks.ProgressBar())
+print("greedy return", float(out.eval_returns.mean()), "| compile", round(timing["compile_s"], 1), "s")'''),
+    ("md", "## 2. Sixteen seeds in one call"),
+    ("code", '''seeds = scaled(16, 2)
+out16, timing16 = trainer.fit(jax.random.key(1), algo.hparams, num_seeds=seeds)
+curves = np.asarray(out16.metrics["episode_return"])            # [seeds, iterations]
+steps = np.asarray(out16.metrics["env_steps"]).mean(0)
+mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+plt.plot(steps, mean); plt.fill_between(steps, mean - std, mean + std, alpha=0.3)
+plt.xlabel("environment steps"); plt.ylabel("episode return"); plt.title(f"PPO, {seeds} seeds"); plt.show()
+print("greedy return per seed:", np.asarray(out16.eval_returns).mean(1).round(1))'''),
+    ("md", "## 3. A learning-rate sweep, 3 rates x 2 seeds, one call"),
+    ("code", '''stacked, combos = sweep_grid(algo.hparams, {"learning_rate": [1e-4, 2.5e-4, 1e-3]}, num_seeds=2)
+sweep, _ = trainer.fit(jax.random.key(2), stacked, num_seeds=len(combos) * 2, hparams_axis=0)
+per_run = np.asarray(sweep.eval_returns).mean(1).reshape(len(combos), 2)
+for combo, r in zip(combos, per_run):
+    print(f"lr={combo['learning_rate']:g}: greedy {r.mean():.1f} +- {r.std():.1f}")
+print("best:", combos[int(per_run.mean(1).argmax())])'''),
+    ("md", "## 4. Truncation: bootstrap at a time limit or not\n\nWith a 50-step limit, a "
+     "cut episode is not a failure. Bootstrapping from V(final_obs) keeps the critic's "
+     "target the value of the state; treating the cut as terminal teaches it that every "
+     "state is worth only what is left before the cut, which the observation cannot tell."),
+    ("code", '''short, sparams = pgjax.make("CartPole-v1", max_steps=50)
+start = jnp.zeros((1, 4))
+for boot in (True, False):
+    cfg = ActorCriticConfig(bootstrap_truncated=boot)
+    loop50 = TrainConfig(num_envs=4, num_steps=128, total_steps=scaled(200_000, 4096), eval_episodes=0)
+    l50 = build_learner(algo, short.spec, cfg, loop50)
+    res = jax.jit(pgjax.make_train(short, sparams, l50, loop50))(jax.random.key(3), algo.hparams)
+    v0 = float(l50.value(res.state, start)[0])
+    print(f"bootstrap_truncated={boot}: V(upright start) = {v0:6.1f} "
+          f"(1/(1-gamma) = {1 / (1 - 0.99):.0f}; 50-step discounted sum = {(1 - 0.99**50) / 0.01:.1f})")'''),
+]
 
 
 if __name__ == "__main__":

@@ -182,4 +182,6 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig | None = None
         return new, metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout)
+                   check_rollout=cfg.check_rollout,
+                   distribution=lambda s, o: policy.apply(s.policy_params, o),
+                   value=lambda s, o: value.apply(s.value_params, o))

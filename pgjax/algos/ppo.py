@@ -54,6 +54,8 @@ class ActorCriticConfig:
         scale_rewards: divide rewards by the running std of the discounted return.
         obs_clip, reward_clip: clipping after normalisation / scaling.
         num_envs: environments per rollout (reward scaling keeps one return per env).
+        bootstrap_truncated: bootstrap truncated steps from ``V(final_obs)`` (the correct
+            choice); ``False`` treats a time limit as a terminal state, for comparison.
     """
 
     objective: str = "clip"
@@ -74,6 +76,7 @@ class ActorCriticConfig:
     obs_clip: float = 10.0
     reward_clip: float = 10.0
     num_envs: int = 1
+    bootstrap_truncated: bool = True
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad setting."""
@@ -216,9 +219,15 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             num_updates=jnp.zeros((), jnp.int32),
         )
 
+    def distribution(state: ActorCriticState, obs: Any) -> Any:
+        return policy.apply(state.params["policy"], prepare(state, obs))
+
+    def value_fn(state: ActorCriticState, obs: Any) -> Array:
+        return value.apply(state.params["value"], prepare(state, obs))
+
     def act(state: ActorCriticState, obs: Any, key: PRNGKey, deterministic: bool = False
             ) -> tuple[Array, Array]:
-        dist = policy.apply(state.params["policy"], prepare(state, obs))
+        dist = distribution(state, obs)
         a = dist.mode() if deterministic else dist.sample(key)
         return a, dist.log_prob(a)
 
@@ -246,9 +255,12 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             rewards, return_stats, disc_ret = scale_rewards(state, batch, hparams.gamma)
         values = value.apply(state.params["value"], obs)
         next_values = value.apply(state.params["value"], final_obs)
+        terminated = batch.terminated
+        if not cfg.bootstrap_truncated:
+            terminated = terminated | batch.truncated
         if cfg.advantage == "gae":
             adv = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, 0, None, None), out_axes=1)(
-                rewards, values, batch.terminated, batch.truncated, next_values,
+                rewards, values, terminated, batch.truncated, next_values,
                 next_values[-1], hparams.gamma, hparams.gae_lambda,
             )
             targets = adv + values
@@ -256,7 +268,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             targets = jax.vmap(
                 lambda r, te, tr, nv: nstep_returns(r, te, tr, nv, hparams.gamma, cfg.n_step),
                 in_axes=1, out_axes=1,
-            )(rewards, batch.terminated, batch.truncated, next_values)
+            )(rewards, terminated, batch.truncated, next_values)
             adv = targets - values
         n = num_steps * num_envs
         flat = {
@@ -350,4 +362,4 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         return new, metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout)
+                   check_rollout=cfg.check_rollout, distribution=distribution, value=value_fn)

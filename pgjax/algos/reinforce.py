@@ -455,7 +455,12 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
             return per_step_update(state, batch, hparams)
         return batch_update(state, batch, hparams)
 
-    return Learner(init=init, act=act, update=update, rollout_mode="episodes")
+    def value_fn(state: ReinforceState, obs: Any) -> Array:
+        return value.apply(state.baseline_params, obs)
+
+    return Learner(init=init, act=act, update=update, rollout_mode="episodes",
+                   distribution=lambda s, o: policy.apply(s.policy_params, o),
+                   value=value_fn if learned else None)
 
 
 def reinforce_policy(spec: EnvSpec, config: ReinforceConfig | None = None) -> Network:

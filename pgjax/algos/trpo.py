@@ -239,4 +239,6 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
         return TRPOState(new_policy, vp, v_opt), metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout)
+                   check_rollout=cfg.check_rollout,
+                   distribution=lambda s, o: policy.apply(s.policy_params, o),
+                   value=lambda s, o: value.apply(s.value_params, o))

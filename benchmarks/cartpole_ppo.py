@@ -1,0 +1,169 @@
+"""PPO on CartPole-v1: pgjax against Stable-Baselines3 and rejax on one configuration.
+
+Every system trains 4 envs x 128 steps, 500,000 steps, 4 epochs, 4 minibatches, lr 2.5e-4
+annealed, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value coefficient 0.5, max
+grad norm 0.5, separate 64x64 tanh actor and critic. Peers run in their own virtual
+environments (``benchmarks/peers/setup.sh``); a peer that is not installed gets a row with
+``status: unavailable``. pgjax also runs 1, 8 and 64 seeds under vmap, and the raw
+CartPole step throughput at 1, 64, 1024 and 16,384 parallel environments.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import parse_args, write_rows  # noqa: E402
+
+import pgjax  # noqa: E402
+from pgjax.algos import ActorCriticConfig, ActorCriticHParams, build_learner  # noqa: E402
+from pgjax.callbacks import plot_curves  # noqa: E402
+from pgjax.train import TrainConfig  # noqa: E402
+
+PEERS = Path(__file__).parent / "peers"
+SHARED = {
+    "num_envs": 4, "num_steps": 128, "total_steps": 500_000, "num_epochs": 4,
+    "num_minibatches": 4, "learning_rate": 2.5e-4, "gamma": 0.99, "gae_lambda": 0.95,
+    "clip_eps": 0.2, "value_clip_eps": 0.2, "entropy_coef": 0.01, "value_coef": 0.5,
+    "max_grad_norm": 0.5, "eval_episodes": 100, "seed": 0,
+}
+
+
+def pgjax_trainer(cfg: dict) -> tuple[pgjax.Trainer, ActorCriticHParams]:
+    env, params = pgjax.make("CartPole-v1")
+    loop = TrainConfig(num_envs=cfg["num_envs"], num_steps=cfg["num_steps"],
+                       total_steps=cfg["total_steps"], eval_episodes=cfg["eval_episodes"])
+    config = ActorCriticConfig(num_epochs=cfg["num_epochs"],
+                               num_minibatches=cfg["num_minibatches"], hidden_sizes=(64, 64))
+    learner = build_learner(pgjax.get_algo("ppo"), env.spec, config, loop)
+    hp = ActorCriticHParams(
+        learning_rate=cfg["learning_rate"], gamma=cfg["gamma"], gae_lambda=cfg["gae_lambda"],
+        clip_eps=cfg["clip_eps"], value_clip_eps=cfg["value_clip_eps"],
+        entropy_coef=cfg["entropy_coef"], value_coef=cfg["value_coef"],
+        max_grad_norm=cfg["max_grad_norm"],
+    )
+    return pgjax.make_train(env, params, learner, loop), hp
+
+
+def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
+    trainer, hp = pgjax_trainer(cfg)
+    points: list[tuple[float, int, float]] = []
+
+    def on_chunk(p: pgjax.train.Progress) -> None:
+        points.append((p.elapsed_s, p.iteration * trainer.steps_per_iteration, p.recent_return))
+
+    out, timing = trainer.fit(jax.random.key(cfg["seed"]), hp, num_seeds=num_seeds,
+                              callback=on_chunk, num_chunks=50)
+    returns = np.asarray(out.eval_returns).reshape(num_seeds or 1, -1).mean(axis=1)
+    hit = [t for t, _, r in points if r >= 475]
+    return {
+        "system": "pgjax " + pgjax.__version__,
+        "compile_s": timing["compile_s"], "wall_s": timing["run_s"],
+        "env_steps_per_s": timing["env_steps_per_s"],
+        "time_to_475_s": hit[0] if hit else None,
+        "final_return": float(returns.mean()),
+        "final_return_per_seed": returns.tolist(),
+        "seeds_reaching_475": int(np.sum(returns >= 475)),
+        "curve": points,
+    }
+
+
+def run_peer(script: str, python: Path, cfg: dict) -> dict:
+    if not python.exists():
+        return {"status": "unavailable", "reason": f"{python} missing; run peers/setup.sh"}
+    proc = subprocess.run([str(python), str(PEERS / script), json.dumps(cfg)],
+                          capture_output=True, text=True, timeout=3600)
+    if proc.returncode != 0:
+        return {"status": "failed", "reason": proc.stderr[-2000:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def raw_throughput(num_envs: int, num_steps: int) -> dict:
+    env, params = pgjax.make("CartPole-v1")
+    auto = pgjax.AutoReset(env)
+
+    def run(key: jax.Array) -> jax.Array:
+        keys = jax.random.split(key, num_envs)
+        state, _ = jax.vmap(lambda k: auto.reset(k, params))(keys)
+
+        def body(carry, k):
+            s, total = carry
+            ka, ks = jax.random.split(k)
+            actions = jax.random.randint(ka, (num_envs,), 0, 2)
+            s, ts = jax.vmap(lambda kk, ss, aa: auto.step(kk, ss, aa, params))(
+                jax.random.split(ks, num_envs), s, actions)
+            return (s, total + ts.reward.sum()), None
+
+        (_, total), _ = jax.lax.scan(body, (state, jnp.zeros(())),
+                                     jax.random.split(key, num_steps))
+        return total
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(jax.random.key(0)).compile()
+    compile_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    jax.block_until_ready(compiled(jax.random.key(1)))
+    wall = time.perf_counter() - t1
+    return {"system": "pgjax " + pgjax.__version__, "task": "CartPole-v1 raw env steps",
+            "config": {"num_envs": num_envs, "num_steps": num_steps, "policy": "uniform"},
+            "compile_s": compile_s, "wall_s": wall,
+            "env_steps_per_s": num_envs * num_steps / wall}
+
+
+def main() -> None:
+    args = parse_args(__doc__.split("\n")[0])
+    cfg = dict(SHARED)
+    if args.quick:
+        cfg.update(total_steps=16_384, eval_episodes=5)
+    task = "CartPole-v1 PPO"
+    rows = []
+    pg = run_pgjax(cfg, None)
+    rows.append({**pg, "task": task, "config": cfg})
+    print(f"pgjax: {pg['env_steps_per_s']:,.0f} steps/s, compile {pg['compile_s']:.1f}s, "
+          f"greedy {pg['final_return']:.1f}, time to 475 {pg['time_to_475_s']}")
+    peers = {"sb3": ("sb3_cartpole.py", PEERS / ".venv-sb3" / "bin" / "python"),
+             "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python")}
+    for name, (script, python) in peers.items():
+        row = run_peer(script, python, cfg)
+        row.setdefault("system", name)
+        row.setdefault("compile_s", None)
+        row.setdefault("wall_s", None)
+        row.setdefault("env_steps_per_s", None)
+        row.setdefault("final_return", None)
+        rows.append({**row, "task": task, "config": cfg})
+        print(f"{name}: {row.get('status', 'ok')} {row.get('env_steps_per_s')}")
+    for seeds in (1, 8, 64) if not args.quick else (1, 8):
+        r = run_pgjax(cfg, seeds)
+        rows.append({**r, "task": task + f" ({seeds} seeds vmapped)",
+                     "config": {**cfg, "seeds": seeds}})
+        print(f"pgjax x{seeds} seeds: {r['env_steps_per_s']:,.0f} steps/s, "
+              f"{r['seeds_reaching_475']}/{seeds} seeds >= 475")
+    for n in (1, 64, 1024, 16_384):
+        steps = 256 if args.quick else 2048
+        rows.append(raw_throughput(n, max(16, steps // max(1, n // 1024))))
+        print(f"raw CartPole x{n}: {rows[-1]['env_steps_per_s']:,.0f} steps/s")
+    base = rows[0]["env_steps_per_s"]
+    for row in rows[1:3]:
+        if row.get("env_steps_per_s"):
+            row["pgjax_speedup"] = base / row["env_steps_per_s"]
+    write_rows(args.out, __file__, rows)
+    curves = {}
+    for row in rows[:3]:
+        pts = row.get("curve")
+        if pts:
+            arr = np.asarray([(p[0], p[-1]) for p in pts], np.float64)
+            curves[row["system"]] = (arr[:, 0], arr[None, :, 1])
+    plot_curves(Path(args.out) / "cartpole_ppo.png", curves, "wall time (s)",
+                "mean episode return", "PPO on CartPole-v1, same configuration")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,245 @@
+"""Actor-critic family: PPO pieces, probes with known answers, CartPole, natural gradients."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+import pgjax
+from pgjax.algos import (
+    ActorCriticConfig,
+    ActorCriticHParams,
+    OnlineACConfig,
+    OnlineACHParams,
+    build_learner,
+    clipped_surrogate,
+    conjugate_gradient,
+    fisher_vector_product,
+    normalize_advantages,
+)
+from pgjax.distributions import kl_divergence
+from pgjax.nets import make_linear_softmax
+from pgjax.normalize import normalize
+from pgjax.returns import nstep_returns
+from pgjax.train import TrainConfig, sweep_grid
+
+
+def test_clipped_objective_hand_values() -> None:
+    assert float(clipped_surrogate(jnp.float32(1.5), jnp.float32(1.0), 0.2)) == pytest.approx(1.2)
+    assert float(clipped_surrogate(jnp.float32(0.5), jnp.float32(-1.0), 0.2)) == pytest.approx(
+        -0.8)
+    # inside the clip range the objective is the plain ratio times advantage
+    assert float(clipped_surrogate(jnp.float32(1.1), jnp.float32(2.0), 0.2)) == pytest.approx(2.2)
+    # the pessimistic side is kept: a low ratio with a positive advantage is not clipped
+    assert float(clipped_surrogate(jnp.float32(0.5), jnp.float32(1.0), 0.2)) == pytest.approx(0.5)
+
+
+def test_advantage_normalisation() -> None:
+    a = jax.random.normal(jax.random.key(0), (64,)) * 3.0 + 5.0
+    z = normalize_advantages(a)
+    assert abs(float(z.mean())) < 1e-5 and float(z.std()) == pytest.approx(1.0, rel=1e-4)
+    np.testing.assert_allclose(z, (a - a.mean()) / a.std(), rtol=1e-4, atol=1e-5)
+
+
+def test_nstep_returns_hand_example() -> None:
+    r = jnp.array([1.0, 2.0, 3.0, 4.0])
+    term = jnp.array([False, True, False, False])
+    trunc = jnp.zeros(4, bool)
+    nv = jnp.array([10.0, 20.0, 30.0, 40.0])  # V(final_obs_t)
+    g = nstep_returns(r, term, trunc, nv, 0.5, 2)
+    # t0: 1 + .5*2 (t1 terminal); t1: 2; t2: 3 + .5*4 + .25*40 (segment end); t3: 4 + .5*40
+    np.testing.assert_allclose(g, [2.0, 2.0, 15.0, 24.0])
+    np.testing.assert_allclose(nstep_returns(r, term, trunc, nv, 0.5, 1),
+                               r + 0.5 * jnp.where(term, 0.0, nv))
+
+
+# -- probes ---------------------------------------------------------------------------
+
+_ALGOS = {
+    "ppo": (ActorCriticConfig(hidden_sizes=(16,), num_minibatches=2, anneal_lr=False),
+            ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0),
+            TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 150, eval_episodes=0)),
+    "a2c": (ActorCriticConfig(objective="a2c", hidden_sizes=(16,), num_epochs=1,
+                              num_minibatches=1, normalize_advantages=False, anneal_lr=False),
+            ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0),
+            TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 300, eval_episodes=0)),
+    "actor_critic": (OnlineACConfig(hidden_sizes=(16,), optimizer="adam",
+                                    discount_weights=False),
+                     OnlineACHParams(learning_rate=3e-3, value_learning_rate=1e-2),
+                     TrainConfig(num_envs=8, num_steps=1, total_steps=8 * 2000,
+                                 eval_episodes=0)),
+}
+
+
+@cache
+def _probe_run(algo: str, probe: int):
+    config, hparams, loop = _ALGOS[algo]
+    env, params = pgjax.make(f"Probe{probe}-v0")
+    learner = build_learner(pgjax.get_algo(algo), env.spec, config, loop)
+    trainer = pgjax.make_train(env, params, learner, loop)
+    out = jax.jit(trainer)(jax.random.key(probe), hparams)
+    model = env.model(params)
+    values = np.asarray(learner.value(out.state, model.obs))
+    probs = np.asarray(learner.distribution(out.state, model.obs).probs)
+    return values, probs, float(hparams.gamma)
+
+
+@pytest.mark.parametrize("algo", sorted(_ALGOS))
+@pytest.mark.parametrize("probe", [1, 2, 3, 4, 5])
+def test_probe_environments(algo: str, probe: int) -> None:
+    values, probs, gamma = _probe_run(algo, probe)
+    if probe == 1:
+        assert values[0] == pytest.approx(1.0, abs=0.1)
+    elif probe == 2:
+        np.testing.assert_allclose(values[:2], [-1.0, 1.0], atol=0.15)
+    elif probe == 3:
+        np.testing.assert_allclose(values[:2], [gamma, 1.0], atol=0.15)
+    elif probe == 4:
+        assert probs[0, 0] > 0.9
+        assert values[0] == pytest.approx(2 * probs[0, 0] - 1, abs=0.2)
+    else:
+        assert probs[0, 0] > 0.9 and probs[1, 1] > 0.9  # act on the observation's sign
+        np.testing.assert_allclose(values[:2], 2 * np.array([probs[0, 0], probs[1, 1]]) - 1,
+                                   atol=0.25)
+
+
+# -- CartPole -------------------------------------------------------------------------
+
+
+def _cartpole(name: str, **train: int):
+    env, params = pgjax.make("CartPole-v1")
+    algo = pgjax.get_algo(name)
+    loop = dataclasses.replace(algo.train, **train)
+    learner = build_learner(algo, env.spec, algo.config, loop)
+    return pgjax.make_train(env, params, learner, loop), algo.hparams
+
+
+def test_ppo_solves_cartpole_for_several_seeds_vmapped() -> None:
+    trainer, hp = _cartpole("ppo")
+    out, timing = trainer.fit(jax.random.key(0), hp, num_seeds=4)
+    per_seed = np.asarray(out.eval_returns).mean(axis=1)
+    assert per_seed.shape == (4,) and np.all(per_seed >= 475), per_seed
+    m = out.metrics
+    assert np.all(np.isfinite(np.asarray(m["approx_kl"]))) and float(np.asarray(
+        m["clip_fraction"]).max()) > 0
+    for key in ("policy_loss", "value_loss", "entropy", "explained_variance", "grad_norm"):
+        assert key in m
+    lr = np.asarray(m["learning_rate"])[0]
+    assert lr[0] == pytest.approx(hp.learning_rate) and lr[-1] < 0.01 * hp.learning_rate
+
+
+@pytest.mark.parametrize("name, steps", [("a2c", 300_000), ("trpo", 200_000)])
+def test_a2c_and_trpo_improve_cartpole(name: str, steps: int) -> None:
+    trainer, hp = _cartpole(name, total_steps=steps)
+    out, _ = trainer.fit(jax.random.key(1), hp, num_seeds=2)
+    returns = np.asarray(out.metrics["episode_return"])
+    first = np.nanmean(returns[:, :5])
+    final = float(np.asarray(out.eval_returns).mean())
+    assert first < 50 and final > 150, (first, final)  # a random policy averages about 22
+
+
+def test_observation_normalisation_is_used_when_acting() -> None:
+    env, params = pgjax.make("CartPole-v1")
+    cfg = ActorCriticConfig(hidden_sizes=(8,), normalize_observations=True, scale_rewards=True,
+                            num_envs=4)
+    learner = pgjax.algos.make_actor_critic(env.spec, cfg)
+    loop = TrainConfig(num_envs=4, num_steps=16, total_steps=4 * 16 * 3, eval_episodes=2)
+    out = jax.jit(pgjax.make_train(env, params, learner, loop))(jax.random.key(0),
+                                                                ActorCriticHParams())
+    stats = out.state.obs_stats
+    assert float(stats.weight) > 100 and float(jnp.abs(stats.mean).max()) > 0
+    assert float(out.state.return_stats.weight) > 100
+    obs = jax.random.normal(jax.random.key(1), (5, 4))
+    raw = pgjax.algos.make_actor_critic(env.spec, dataclasses.replace(
+        cfg, normalize_observations=False))
+    expected = raw.distribution(out.state, normalize(stats, obs, cfg.obs_clip)).logits
+    np.testing.assert_allclose(learner.distribution(out.state, obs).logits, expected,
+                               rtol=1e-6)
+
+
+# -- natural gradient -----------------------------------------------------------------
+
+
+def test_fisher_vector_product_matches_explicit_fisher_and_cg_solves_it() -> None:
+    policy = make_linear_softmax((3,), 4)
+    obs = jax.random.normal(jax.random.key(0), (50, 3))
+    params = {"w": 0.5 * jax.random.normal(jax.random.key(1), (3, 4))}
+    theta0, unravel = ravel_pytree(params)
+    old = policy.apply(params, obs)
+
+    def mean_kl(theta):
+        return jnp.mean(kl_divergence(old, policy.apply(unravel(theta), obs)))
+
+    def logp_all(theta):  # [N, A] log pi(a | s)
+        return policy.apply(unravel(theta), obs).log_probs
+
+    jac = jax.jacobian(logp_all)(theta0)  # [N, A, D]
+    probs = old.probs
+    fisher = jnp.einsum("na,nad,nae->de", probs, jac, jac) / obs.shape[0]
+    v = jax.random.normal(jax.random.key(2), theta0.shape)
+    np.testing.assert_allclose(fisher_vector_product(mean_kl, theta0, v), fisher @ v,
+                               rtol=1e-4, atol=1e-6)
+    damping = 0.1
+    g = jax.random.normal(jax.random.key(3), theta0.shape)
+    x = conjugate_gradient(lambda u: fisher_vector_product(mean_kl, theta0, u, damping), g,
+                           num_iterations=50, tol=1e-14)
+    residual = (fisher + damping * jnp.eye(theta0.size)) @ x - g
+    assert float(jnp.linalg.norm(residual)) < 1e-5
+
+
+# -- sweeps and bad input -------------------------------------------------------------
+
+
+@cache
+def _small_ppo():
+    env, params = pgjax.make("CartPole-v1")
+    loop = TrainConfig(num_envs=4, num_steps=32, total_steps=4 * 32 * 4, eval_episodes=2)
+    cfg = ActorCriticConfig(hidden_sizes=(8,), num_minibatches=2)
+    learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
+    return pgjax.make_train(env, params, learner, loop)
+
+
+def test_sweep_of_three_learning_rates_by_two_seeds_equals_six_runs() -> None:
+    trainer = _small_ppo()
+    base = ActorCriticHParams()
+    stacked, combos = sweep_grid(base, {"learning_rate": [1e-4, 1e-3, 1e-2]}, num_seeds=2)
+    assert [c["learning_rate"] for c in combos] == [1e-4, 1e-3, 1e-2]
+    keys = jax.random.split(jax.random.key(0), 6)
+    swept = jax.jit(jax.vmap(trainer, in_axes=(0, 0)))(keys, stacked)
+    single = jax.jit(trainer)
+    for i in range(6):
+        one = single(keys[i], base.replace(learning_rate=combos[i // 2]["learning_rate"]))
+        for name in ("policy_loss", "value_loss", "approx_kl", "learning_rate"):
+            np.testing.assert_allclose(swept.metrics[name][i], one.metrics[name], rtol=2e-3,
+                                       atol=1e-5, err_msg=name)
+    lrs = np.asarray(swept.metrics["learning_rate"])[:, 0]
+    np.testing.assert_allclose(lrs, [1e-4, 1e-4, 1e-3, 1e-3, 1e-2, 1e-2], rtol=1e-6)
+
+
+def test_actor_critic_bad_input() -> None:
+    env, params = pgjax.make("CartPole-v1")
+    learner = pgjax.algos.make_actor_critic(env.spec, ActorCriticConfig(num_minibatches=3))
+    with pytest.raises(ValueError, match="num_minibatches=3 does not divide the batch of "
+                                         "num_envs x num_steps = 4 x 128 = 512"):
+        pgjax.make_train(env, params, learner, TrainConfig(num_envs=4, num_steps=128))
+    with pytest.raises(ValueError, match=r"gae_lambda=1.5 is outside the allowed range \[0"):
+        ActorCriticHParams(gae_lambda=1.5).validate()
+    with pytest.raises(ValueError, match="gae_lambda=-0.1"):
+        ActorCriticHParams(gae_lambda=-0.1).validate()
+    with pytest.raises(ValueError, match=r"clip_eps=0.0 is outside the allowed range \(0"):
+        ActorCriticHParams(clip_eps=0.0).validate()
+    with pytest.raises(ValueError, match="value_clip_eps=-1.0"):
+        ActorCriticHParams(value_clip_eps=-1.0).validate()
+    with pytest.raises(ValueError, match="cannot sweep 'num_envs'"):
+        sweep_grid(ActorCriticHParams(), {"num_envs": [4, 8]})
+    with pytest.raises(ValueError, match="objective='ppo2' is not allowed"):
+        ActorCriticConfig(objective="ppo2").validate()
+    with pytest.raises(ValueError, match="num_steps=4: the online actor-critic updates every"):
+        pgjax.make_train(env, params, pgjax.algos.make_online_actor_critic(env.spec),
+                         TrainConfig(num_envs=1, num_steps=4))
