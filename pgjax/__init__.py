@@ -3,7 +3,7 @@
 Public names only; see the README for a tour.
 """
 
-from pgjax import exact, returns
+from pgjax import callbacks, exact, returns
 from pgjax.algos import (
     AlgoSpec,
     ReinforceConfig,
@@ -58,6 +58,7 @@ __all__ = [
     "Trainer",
     "Transition",
     "apply_settings",
+    "callbacks",
     "check_env",
     "estimate_gradient",
     "exact",
