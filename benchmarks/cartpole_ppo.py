@@ -4,7 +4,7 @@ Every system trains 4 envs x 128 steps, 500,000 steps, 4 epochs, 4 minibatches, 
 annealed, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value coefficient 0.5, max
 grad norm 0.5, separate 64x64 tanh actor and critic. Peers run in their own virtual
 environments (``benchmarks/peers/setup.sh``); a peer that is not installed gets a row with
-``status: unavailable``. pgjax also runs 1, 8 and 64 seeds under vmap, and the raw
+``status: unavailable`` (with ``--quick`` peers are skipped). pgjax also runs 1, 8 and 64 seeds under vmap, and the raw
 CartPole step throughput at 1, 64, 1024 and 16,384 parallel environments.
 """
 
@@ -100,7 +100,8 @@ def raw_throughput(num_envs: int, num_steps: int) -> dict:
             actions = jax.random.randint(ka, (num_envs,), 0, 2)
             s, ts = jax.vmap(lambda kk, ss, aa: auto.step(kk, ss, aa, params))(
                 jax.random.split(ks, num_envs), s, actions)
-            return (s, total + ts.reward.sum()), None
+            # depend on the state, so the compiler cannot fold the dynamics away
+            return (s, total + ts.reward.sum() + ts.obs[:, 2].sum()), None
 
         (_, total), _ = jax.lax.scan(body, (state, jnp.zeros(())),
                                      jax.random.split(key, num_steps))
@@ -132,7 +133,10 @@ def main() -> None:
     peers = {"sb3": ("sb3_cartpole.py", PEERS / ".venv-sb3" / "bin" / "python"),
              "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python")}
     for name, (script, python) in peers.items():
-        row = run_peer(script, python, cfg)
+        if args.quick:  # smoke runs check pgjax's rows only
+            row = {"status": "skipped", "reason": "--quick"}
+        else:
+            row = run_peer(script, python, cfg)
         row.setdefault("system", name)
         row.setdefault("compile_s", None)
         row.setdefault("wall_s", None)

@@ -3,7 +3,7 @@
 Public names only; see the README for a tour.
 """
 
-from pgjax import callbacks, exact, returns
+from pgjax import callbacks, exact, returns, rollout
 from pgjax.algos import (
     AlgoSpec,
     ReinforceConfig,
@@ -28,8 +28,8 @@ from pgjax.envs import (
     register,
     registered_envs,
 )
+from pgjax.export import export_policy
 from pgjax.nets import Network, make_policy, make_value
-from pgjax.rollout import rollout, run_episodes
 from pgjax.testing import check_env
 from pgjax.train import TrainConfig, Trainer, TrainOutput, make_train
 from pgjax.types import EpisodeInfo, Learner, TimeStep, Transition
@@ -62,6 +62,7 @@ __all__ = [
     "check_env",
     "estimate_gradient",
     "exact",
+    "export_policy",
     "get_algo",
     "make",
     "make_policy",
@@ -74,5 +75,4 @@ __all__ = [
     "registered_envs",
     "returns",
     "rollout",
-    "run_episodes",
 ]

@@ -143,3 +143,11 @@ def kl_divergence(p: Categorical | DiagGaussian, q: Categorical | DiagGaussian) 
         return jnp.sum(terms, axis=-1)
     raise TypeError(f"kl_divergence needs two distributions of one kind, got {type(p)}, "
                     f"{type(q)}")
+
+
+def sample_action(
+    dist: Categorical | DiagGaussian, key: PRNGKey, deterministic: bool = False
+) -> tuple[Array, Array]:
+    """An action (the mode if ``deterministic``, else a sample) and its log-probability."""
+    a = dist.mode() if deterministic else dist.sample(key)
+    return a, dist.log_prob(a)

@@ -222,6 +222,55 @@ def make_mlp_gaussian(
     return _gaussian_head(net, action_dim, learn_std, init_log_std, squash)
 
 
+class _SharedMLP(nn.Module):
+    hidden_sizes: Sequence[int]
+    out_size: int
+    activation: str
+
+    @nn.compact
+    def __call__(self, x: Array) -> tuple[Array, Array]:
+        act = ACTIVATIONS[self.activation]
+        for size in self.hidden_sizes:
+            x = act(nn.Dense(size, kernel_init=orthogonal(float(np.sqrt(2))))(x))
+        head = nn.Dense(self.out_size, kernel_init=orthogonal(0.01))(x)
+        value = nn.Dense(1, kernel_init=orthogonal(1.0))(x)[..., 0]
+        return head, value
+
+
+def make_shared_actor_critic(
+    observation_space: Discrete | Box,
+    action_space: Discrete | Box,
+    hidden_sizes: Sequence[int] = (64, 64),
+    activation: str = "tanh",
+) -> Network:
+    """One MLP torso with a policy head and a value head.
+
+    Returns:
+        A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is
+        ``(distribution, value[...])``.
+    """
+    _activation(activation)
+    obs_ndim = len(observation_space.shape)
+    discrete = isinstance(action_space, Discrete)
+    out = action_space.n if isinstance(action_space, Discrete) else int(action_space.shape[0])
+    module = _SharedMLP(tuple(int(h) for h in hidden_sizes), out, activation)
+
+    def init(key: PRNGKey, dummy_obs: Array) -> Params:
+        params: dict[str, Any] = {"net": module.init(key, _flat(dummy_obs, obs_ndim))}
+        if not discrete:
+            params["log_std"] = jnp.zeros((out,), jnp.float32)
+        return params
+
+    def apply(params: Params, obs: Array) -> tuple[Any, Array]:
+        head, value = cast(tuple[Array, Array],
+                           module.apply(params["net"], _flat(obs, obs_ndim)))
+        if discrete:
+            return Categorical(head), value
+        return DiagGaussian(head, jnp.broadcast_to(params["log_std"], head.shape)), value
+
+    return Network(init, apply)
+
+
 def make_linear_value(obs_shape: tuple[int, ...]) -> Network:
     """Linear state value ``v(s) = w . phi(s)`` (zeros at init); ``apply`` gives ``[...]``."""
     net = _linear(len(obs_shape), 1, None)

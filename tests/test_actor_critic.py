@@ -161,6 +161,27 @@ def test_observation_normalisation_is_used_when_acting() -> None:
     expected = raw.distribution(out.state, normalize(stats, obs, cfg.obs_clip)).logits
     np.testing.assert_allclose(learner.distribution(out.state, obs).logits, expected,
                                rtol=1e-6)
+    exported = pgjax.export_policy(learner, out.state)
+    greedy, _ = learner.act(out.state, obs, jax.random.key(2), True)
+    np.testing.assert_array_equal(exported(obs), greedy)
+    np.testing.assert_array_equal(exported(obs), jnp.argmax(expected, axis=-1))
+
+
+def test_shared_network_learns_probe_5() -> None:
+    env, params = pgjax.make("Probe5-v0")
+    cfg = ActorCriticConfig(hidden_sizes=(16,), num_minibatches=2, anneal_lr=False,
+                            shared_network=True)
+    loop = TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 150, eval_episodes=0)
+    learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
+    out = jax.jit(pgjax.make_train(env, params, learner, loop))(
+        jax.random.key(0), ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0))
+    assert set(out.state.params) == {"shared"}
+    obs = env.model(params).obs
+    probs = np.asarray(learner.distribution(out.state, obs).probs)
+    values = np.asarray(learner.value(out.state, obs))
+    assert probs[0, 0] > 0.9 and probs[1, 1] > 0.9
+    np.testing.assert_allclose(values[:2], 2 * np.array([probs[0, 0], probs[1, 1]]) - 1,
+                               atol=0.25)
 
 
 # -- natural gradient -----------------------------------------------------------------
@@ -243,3 +264,18 @@ def test_actor_critic_bad_input() -> None:
     with pytest.raises(ValueError, match="num_steps=4: the online actor-critic updates every"):
         pgjax.make_train(env, params, pgjax.algos.make_online_actor_critic(env.spec),
                          TrainConfig(num_envs=1, num_steps=4))
+
+
+def test_target_kl_stops_the_epochs_early() -> None:
+    env, params = pgjax.make("CartPole-v1")
+    loop = TrainConfig(num_envs=4, num_steps=32, total_steps=4 * 32 * 3, eval_episodes=0)
+    runs = {}
+    for target in (None, 1e-9):
+        cfg = ActorCriticConfig(hidden_sizes=(8,), num_minibatches=2, num_epochs=4,
+                                target_kl=target)
+        learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
+        out = jax.jit(pgjax.make_train(env, params, learner, loop))(
+            jax.random.key(0), ActorCriticHParams(learning_rate=1e-2))
+        runs[target] = np.asarray(out.metrics["epochs_run"])
+    np.testing.assert_array_equal(runs[None], [4, 4, 4])
+    np.testing.assert_array_equal(runs[1e-9], [1, 1, 1])  # the first epoch always runs

@@ -21,6 +21,8 @@ def test_benchmark_quick_run(script: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = json.loads((tmp_path / f"{script.stem}.json").read_text())
     assert rows and all(set(row) >= REQUIRED for row in rows)
-    assert all(row["compile_s"] > 0 and row["wall_s"] > 0 for row in rows)
+    ran = [row for row in rows if "status" not in row]  # peers may be absent or skipped
+    assert ran and all(row["compile_s"] >= 0 and row["wall_s"] > 0 for row in ran)
+    assert all(row["env_steps_per_s"] > 0 for row in ran)
     assert any(k.startswith("final_") for k in rows[0])
     assert (tmp_path / f"{script.stem}.png").stat().st_size > 1000

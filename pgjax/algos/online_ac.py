@@ -24,6 +24,7 @@ import optax
 from flax import struct
 
 from pgjax.algos.common import check_choice, check_hparams, check_optimizer, make_optimizer
+from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
 from pgjax.nets import make_policy, make_value
 from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
@@ -125,9 +126,7 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig | None = None
 
     def act(state: OnlineACState, obs: Any, key: PRNGKey, deterministic: bool = False
             ) -> tuple[Array, Array]:
-        dist = policy.apply(state.policy_params, obs)
-        a = dist.mode() if deterministic else dist.sample(key)
-        return a, dist.log_prob(a)
+        return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
     def update(state: OnlineACState, batch: Transition, key: PRNGKey,
                hparams: OnlineACHParams) -> tuple[OnlineACState, Metrics]:

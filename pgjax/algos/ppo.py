@@ -20,8 +20,9 @@ import optax
 from flax import struct
 
 from pgjax.algos.common import check_choice, check_hparams, check_optimizer, make_optimizer
+from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import Network, make_policy, make_value
+from pgjax.nets import Network, make_policy, make_shared_actor_critic, make_value
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
 from pgjax.ops import global_norm
 from pgjax.returns import gae, nstep_returns
@@ -56,6 +57,7 @@ class ActorCriticConfig:
         num_envs: environments per rollout (reward scaling keeps one return per env).
         bootstrap_truncated: bootstrap truncated steps from ``V(final_obs)`` (the correct
             choice); ``False`` treats a time limit as a terminal state, for comparison.
+        shared_network: one torso with policy and value heads instead of two networks.
     """
 
     objective: str = "clip"
@@ -77,6 +79,7 @@ class ActorCriticConfig:
     reward_clip: float = 10.0
     num_envs: int = 1
     bootstrap_truncated: bool = True
+    shared_network: bool = False
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad setting."""
@@ -191,12 +194,23 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
     """
     cfg = config or ActorCriticConfig()
     cfg.validate()
-    policy: Network = make_policy(spec.observation_space, spec.action_space, "mlp",
-                                  cfg.hidden_sizes, cfg.activation)
-    value: Network = make_value(spec.observation_space, "mlp", cfg.hidden_sizes,
-                                cfg.activation)
     dummy = spec.observation_space.dummy()
+    if cfg.shared_network:
+        shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
+                                          cfg.hidden_sizes, cfg.activation)
+        policy = Network(shared.init, lambda p, o: shared.apply(p, o)[0])
+        value = Network(shared.init, lambda p, o: shared.apply(p, o)[1])
+    else:
+        policy = make_policy(spec.observation_space, spec.action_space, "mlp",
+                             cfg.hidden_sizes, cfg.activation)
+        value = make_value(spec.observation_space, "mlp", cfg.hidden_sizes, cfg.activation)
     obs_shape = tuple(spec.observation_space.shape)
+
+    def pi_params(params: Any) -> Any:
+        return params["shared"] if cfg.shared_network else params["policy"]
+
+    def v_params(params: Any) -> Any:
+        return params["shared"] if cfg.shared_network else params["value"]
 
     def tx(h: ActorCriticHParams, lr_scale: Array) -> optax.GradientTransformation:
         return make_optimizer(cfg.optimizer, h.learning_rate * lr_scale, h.max_grad_norm)
@@ -208,7 +222,10 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
 
     def init(key: PRNGKey, hparams: ActorCriticHParams) -> ActorCriticState:
         k_pi, k_v = jax.random.split(key)
-        params = {"policy": policy.init(k_pi, dummy), "value": value.init(k_v, dummy)}
+        if cfg.shared_network:
+            params = {"shared": policy.init(k_pi, dummy)}
+        else:
+            params = {"policy": policy.init(k_pi, dummy), "value": value.init(k_v, dummy)}
         return ActorCriticState(
             params=params,
             opt_state=tx(hparams, jnp.ones(())).init(params),
@@ -220,16 +237,14 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         )
 
     def distribution(state: ActorCriticState, obs: Any) -> Any:
-        return policy.apply(state.params["policy"], prepare(state, obs))
+        return policy.apply(pi_params(state.params), prepare(state, obs))
 
     def value_fn(state: ActorCriticState, obs: Any) -> Array:
-        return value.apply(state.params["value"], prepare(state, obs))
+        return value.apply(v_params(state.params), prepare(state, obs))
 
     def act(state: ActorCriticState, obs: Any, key: PRNGKey, deterministic: bool = False
             ) -> tuple[Array, Array]:
-        dist = distribution(state, obs)
-        a = dist.mode() if deterministic else dist.sample(key)
-        return a, dist.log_prob(a)
+        return sample_action(distribution(state, obs), key, deterministic)
 
     def scale_rewards(state: ActorCriticState, batch: Transition, gamma: float | Array
                       ) -> tuple[Array, RunningStats, Array]:
@@ -253,8 +268,8 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         rewards, return_stats, disc_ret = batch.reward, state.return_stats, state.discounted_return
         if cfg.scale_rewards:
             rewards, return_stats, disc_ret = scale_rewards(state, batch, hparams.gamma)
-        values = value.apply(state.params["value"], obs)
-        next_values = value.apply(state.params["value"], final_obs)
+        values = value.apply(v_params(state.params), obs)
+        next_values = value.apply(v_params(state.params), final_obs)
         terminated = batch.terminated
         if not cfg.bootstrap_truncated:
             terminated = terminated | batch.truncated
@@ -286,7 +301,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         kl_coef = state.kl_coef
 
         def loss_fn(params: Any, mb: dict[str, Array]) -> tuple[Array, dict[str, Array]]:
-            dist = policy.apply(params["policy"], mb["obs"])
+            dist = policy.apply(pi_params(params), mb["obs"])
             logp = dist.log_prob(mb["action"])
             a = normalize_advantages(mb["adv"]) if cfg.normalize_advantages else mb["adv"]
             log_ratio = logp - mb["log_prob"]
@@ -298,7 +313,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
                 pg_loss = -jnp.mean(ratio * a) + kl_coef * approx_kl
             else:
                 pg_loss = -jnp.mean(logp * a)
-            v = value.apply(params["value"], mb["obs"])
+            v = value.apply(v_params(params), mb["obs"])
             v_loss = (v - mb["target"]) ** 2
             if cfg.clip_value and cfg.objective != "a2c":
                 v_clip = mb["value"] + jnp.clip(v - mb["value"], -hparams.value_clip_eps,
@@ -317,8 +332,11 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             (_, info), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
             updates, new_opt = optimizer.update(grads, opt_state, params)
             new_params = optax.apply_updates(params, updates)
-            params, opt_state = jax.tree.map(lambda a, b: jnp.where(active, a, b),
-                                             (new_params, new_opt), (params, opt_state))
+            if cfg.target_kl is None:  # every epoch runs: no need to mask the update
+                params, opt_state = new_params, new_opt
+            else:
+                params, opt_state = jax.tree.map(lambda a, b: jnp.where(active, a, b),
+                                                 (new_params, new_opt), (params, opt_state))
             info["grad_norm"] = global_norm(grads)
             return (params, opt_state, active), info
 

@@ -32,6 +32,7 @@ from pgjax.algos.common import (
     check_optimizer,
     make_optimizer,
 )
+from pgjax.distributions import sample_action
 from pgjax.envs.core import Environment, EnvSpec
 from pgjax.nets import Network, make_policy, make_value
 from pgjax.ops import block_length, global_norm, masked_mean
@@ -230,9 +231,7 @@ def estimate_gradient(
     k_reset, k_run = jax.random.split(key)
 
     def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-        dist = policy.apply(params, obs)
-        a = dist.sample(k)
-        return a, dist.log_prob(a)
+        return sample_action(policy.apply(params, obs), k)
 
     carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
     _, batch = rollout(k_run, wrapped, env_params, act_fn, carry, max_steps, episode_mode=True)
@@ -290,9 +289,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
     def act(
         state: ReinforceState, obs: Any, key: PRNGKey, deterministic: bool = False
     ) -> tuple[Array, Array]:
-        dist = policy.apply(state.policy_params, obs)
-        a = dist.mode() if deterministic else dist.sample(key)
-        return a, dist.log_prob(a)
+        return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
     def value_loss(vp: Any, obs: Any, targets: Array, mask: Array) -> Array:
         return 0.5 * masked_mean((value.apply(vp, obs) - targets) ** 2, mask)

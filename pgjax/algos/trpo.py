@@ -22,7 +22,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax.algos.common import check_choice, check_hparams
 from pgjax.algos.ppo import explained_variance, normalize_advantages
-from pgjax.distributions import kl_divergence
+from pgjax.distributions import kl_divergence, sample_action
 from pgjax.envs.core import EnvSpec
 from pgjax.nets import make_policy, make_value
 from pgjax.returns import gae
@@ -154,9 +154,7 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
 
     def act(state: TRPOState, obs: Any, key: PRNGKey, deterministic: bool = False
             ) -> tuple[Array, Array]:
-        dist = policy.apply(state.policy_params, obs)
-        a = dist.mode() if deterministic else dist.sample(key)
-        return a, dist.log_prob(a)
+        return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
     def update(state: TRPOState, batch: Transition, key: PRNGKey, hparams: TRPOHParams
                ) -> tuple[TRPOState, Metrics]:
