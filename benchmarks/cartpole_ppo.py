@@ -4,8 +4,9 @@ Every system trains 4 envs x 128 steps, 500,000 steps, 4 epochs, 4 minibatches, 
 annealed, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value coefficient 0.5, max
 grad norm 0.5, separate 64x64 tanh actor and critic. Peers run in their own virtual
 environments (``benchmarks/peers/setup.sh``); a peer that is not installed gets a row with
-``status: unavailable`` (with ``--quick`` peers are skipped). pgjax also runs 1, 8 and 64 seeds under vmap, and the raw
-CartPole step throughput at 1, 64, 1024 and 16,384 parallel environments.
+``status: unavailable``, and ``--quick`` skips the peers. pgjax also runs 1, 8 and 64
+seeds under vmap, and the raw CartPole step throughput at 1, 64, 1024 and 16,384
+parallel environments.
 """
 
 from __future__ import annotations
