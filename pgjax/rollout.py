@@ -68,11 +68,11 @@ def rollout(
     num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
 
     def one_step(
-        c: RolloutCarry, alive: Array, step_key: PRNGKey
+        c: RolloutCarry, alive: Array, step_keys: PRNGKey
     ) -> tuple[RolloutCarry, Array, Transition]:
-        k_act, k_env = jax.random.split(step_key)
+        # step_keys[0] samples the actions, step_keys[1:] step the environments
+        k_act, env_keys = step_keys[0], step_keys[1:]
         action, log_prob = act_fn(k_act, c.obs)
-        env_keys = jax.random.split(k_env, num_envs)
         env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             env_keys, c.env_state, action, env_params
         )
@@ -94,7 +94,9 @@ def rollout(
         still = alive & ~done if episode_mode else alive
         return RolloutCarry(env_state, ts.obs), still, trans
 
-    keys = jax.random.split(key, num_steps)
+    # All keys of the rollout in one batched split: on CPU each small threefry call costs
+    # microseconds, more than a CartPole step, so none is made inside the loop.
+    keys = jax.random.split(key, (num_steps, num_envs + 1))
     alive0 = jnp.ones((num_envs,), bool)
     if not episode_mode:
 
