@@ -73,10 +73,6 @@ def _to_json(x: Any) -> Any:
     return x
 
 
-def _fixed(spec: Any, field: str, value: Any) -> Any:
-    return dataclasses.replace(spec, **{field: value})
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     import jax
 

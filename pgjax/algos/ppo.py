@@ -212,6 +212,12 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
     def v_params(params: Any) -> Any:
         return params["shared"] if cfg.shared_network else params["value"]
 
+    def policy_and_value(params: Any, obs: Array) -> tuple[Any, Array]:
+        # With a shared torso one pass gives both heads; the loss needs both.
+        if cfg.shared_network:
+            return shared.apply(params["shared"], obs)  # type: ignore[no-any-return]
+        return policy.apply(params["policy"], obs), value.apply(params["value"], obs)
+
     def tx(h: ActorCriticHParams, lr_scale: Array) -> optax.GradientTransformation:
         return make_optimizer(cfg.optimizer, h.learning_rate * lr_scale, h.max_grad_norm)
 
@@ -301,7 +307,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         kl_coef = state.kl_coef
 
         def loss_fn(params: Any, mb: dict[str, Array]) -> tuple[Array, dict[str, Array]]:
-            dist = policy.apply(pi_params(params), mb["obs"])
+            dist, v = policy_and_value(params, mb["obs"])
             logp = dist.log_prob(mb["action"])
             a = normalize_advantages(mb["adv"]) if cfg.normalize_advantages else mb["adv"]
             log_ratio = logp - mb["log_prob"]
@@ -313,7 +319,6 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
                 pg_loss = -jnp.mean(ratio * a) + kl_coef * approx_kl
             else:
                 pg_loss = -jnp.mean(logp * a)
-            v = value.apply(v_params(params), mb["obs"])
             v_loss = (v - mb["target"]) ** 2
             if cfg.clip_value and cfg.objective != "a2c":
                 v_clip = mb["value"] + jnp.clip(v - mb["value"], -hparams.value_clip_eps,

@@ -22,7 +22,6 @@ from flax import struct
 from pgjax.envs.core import TabularModel
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.tabular import TabularEnv
-from pgjax.types import Array
 
 
 @struct.dataclass
@@ -119,9 +118,3 @@ class Probe5(_Probe):
 
 PROBES: tuple[type[_Probe], ...] = (Probe1, Probe2, Probe3, Probe4, Probe5)
 
-
-def probe_values(env: TabularEnv, params: Any, probs: Array) -> Array:
-    """Exact state values ``[S]`` of ``probs[S, A]`` on a probe (for tests)."""
-    from pgjax.exact import state_values
-
-    return state_values(env.model(params), probs)
