@@ -1,20 +1,20 @@
 """pgjax: policy-gradient reinforcement learning and policy search in JAX.
 
-Public names only; see the README for a tour.
+Public names only; see the README for a tour. ``pgjax.train`` is the one-call entry
+point; ``pgjax.make_trainer`` gives the pure function underneath.
 """
 
-from pgjax import callbacks, exact, returns, rollout
+from pgjax import callbacks, estimators, exact, returns, rollout, writers
 from pgjax.algos import (
     AlgoSpec,
     ReinforceConfig,
     ReinforceHParams,
-    apply_settings,
-    estimate_gradient,
     get_algo,
     make_reinforce,
     register_algo,
     registered_algos,
 )
+from pgjax.api import Result, make_trainer, train
 from pgjax.distributions import Categorical, DiagGaussian
 from pgjax.envs import (
     AutoReset,
@@ -24,17 +24,21 @@ from pgjax.envs import (
     EnvSpec,
     EpisodeStats,
     TimeLimit,
+    Wrapper,
+    env_factory,
     make,
     register,
     registered_envs,
 )
+from pgjax.envs.core import make_timestep
+from pgjax.estimators import estimate_gradient
 from pgjax.export import export_policy
 from pgjax.nets import Network, make_policy, make_value
 from pgjax.testing import check_env
-from pgjax.train import TrainConfig, Trainer, TrainOutput, make_train
-from pgjax.types import EpisodeInfo, Learner, TimeStep, Transition
+from pgjax.trainer import Progress, TrainConfig, Trainer, TrainOutput
+from pgjax.types import EpisodeInfo, Learner, RunShape, TimeStep, Transition
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 __all__ = [
     "AlgoSpec",
@@ -49,25 +53,31 @@ __all__ = [
     "EpisodeStats",
     "Learner",
     "Network",
+    "Progress",
     "ReinforceConfig",
     "ReinforceHParams",
+    "Result",
+    "RunShape",
     "TimeLimit",
     "TimeStep",
     "TrainConfig",
     "TrainOutput",
     "Trainer",
     "Transition",
-    "apply_settings",
+    "Wrapper",
     "callbacks",
     "check_env",
     "estimate_gradient",
+    "estimators",
     "exact",
     "export_policy",
+    "env_factory",
     "get_algo",
     "make",
     "make_policy",
     "make_reinforce",
-    "make_train",
+    "make_timestep",
+    "make_trainer",
     "make_value",
     "register",
     "register_algo",
@@ -75,4 +85,6 @@ __all__ = [
     "registered_envs",
     "returns",
     "rollout",
+    "train",
+    "writers",
 ]

@@ -1,17 +1,18 @@
-"""The ``pgjax`` command line, built on the public API only.
+"""The pgjax command line: argument parsing and output on top of pgjax.train and
+pgjax.make_trainer.
 
-``pgjax train [--env NAME] [--algo NAME] [--seeds N] [--steps N] [--set key=value ...]
-[--out DIR]``, ``pgjax envs``, ``pgjax algos``.
+pgjax train [--env NAME] [--algo NAME] [--seeds N] [--steps N] [--set KEY=VALUE ...]
+[--env-set KEY=VALUE ...] [--sweep KEY=V1,V2 ...] [--import MODULE] [--out DIR];
+pgjax envs; pgjax algos [NAME] [--env NAME].
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
-import dataclasses
-import json
+import importlib
+import os
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,29 +21,65 @@ import numpy as np
 
 DEFAULT_ENV = "CartPole-v1"
 DEFAULT_ALGO = "ppo"
+PLUGIN_GROUP = "pgjax.envs"
 
 
-def parse_value(text: str) -> Any:
-    """A ``--set`` value: a Python literal (number, bool, tuple, None) or else a string."""
-    lowered = text.strip().lower()
-    if lowered in ("true", "false"):
-        return lowered == "true"
-    if lowered in ("none", "null"):
+def _split_item(item: str, flag: str) -> tuple[str, str]:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"{flag} {item!r} must have the form key=value")
+    return key.strip(), value
+
+
+def parse_settings(items: Sequence[str], algo: Any, algo_name: str = "this algorithm"
+                   ) -> dict[str, Any]:
+    """``--set`` items parsed by each setting's declared type.
+
+    Booleans from true/false/yes/no/1/0, integers refuse fractions (``1e5`` is an
+    integer), tuples from ``64,64``, ``none`` for optional settings.
+
+    Raises:
+        ValueError: naming the setting, the value and what is allowed; unknown names list
+            the allowed ones.
+    """
+    from pgjax.algos import unknown_settings
+    from pgjax.settings import parse_text
+
+    declared = algo.settings()
+    out: dict[str, Any] = {}
+    unknown = []
+    for item in items:
+        key, text = _split_item(item, "--set")
+        if key not in declared:
+            unknown.append(key)
+            continue
+        out[key] = parse_text(declared[key], text)
+    if unknown:
+        raise unknown_settings(algo_name, algo, unknown)
+    return out
+
+
+def parse_literal(text: str) -> Any:
+    """An ``--env-set`` value: true/false, none, a number, a tuple ``a,b`` or a string."""
+    low = text.strip().lower()
+    if low in ("true", "yes", "false", "no"):
+        return low in ("true", "yes")
+    if low in ("none", "null"):
         return None
     try:
-        return ast.literal_eval(text)
+        value = ast.literal_eval(text)
     except (ValueError, SyntaxError):
         return text
+    return value if isinstance(value, int | float | tuple | list) else text
 
 
-def parse_settings(items: Sequence[str]) -> dict[str, Any]:
-    """``["a=1", "b=x"]`` to ``{"a": 1, "b": "x"}``; ``ValueError`` for a malformed item."""
+def parse_env_options(items: Sequence[str]) -> dict[str, Any]:
+    """``--env-set slip_prob=0.1 max_steps=200`` to ``{"slip_prob": 0.1, "max_steps": 200}``;
+    the environment's factory checks each option."""
     out: dict[str, Any] = {}
     for item in items:
-        if "=" not in item or not item.split("=", 1)[0].strip():
-            raise ValueError(f"--set {item!r} must have the form key=value")
-        key, value = item.split("=", 1)
-        out[key.strip()] = parse_value(value)
+        key, text = _split_item(item, "--env-set")
+        out[key] = parse_literal(text)
     return out
 
 
@@ -61,174 +98,293 @@ def parse_sweeps(items: Sequence[str]) -> dict[str, list[float]]:
     return out
 
 
-def _to_json(x: Any) -> Any:
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: _to_json(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, tuple | list):
-        return [_to_json(v) for v in x]
-    if isinstance(x, float) and not np.isfinite(x):
-        return str(x)
-    if hasattr(x, "tolist"):
-        return _to_json(x.tolist())
-    return x
+def load_plugins() -> list[str]:
+    """Import the modules of the ``pgjax.envs`` entry-point group (packages that register
+    their environments when imported); returns their names."""
+    from importlib.metadata import entry_points
+
+    loaded = []
+    for ep in entry_points(group=PLUGIN_GROUP):
+        try:
+            ep.load()
+        except Exception as exc:  # a broken plugin must not break the command line
+            print(f"pgjax: warning: entry point {ep.name!r} ({ep.value}) failed to load: "
+                  f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            continue
+        loaded.append(ep.name)
+    return loaded
+
+
+def import_modules(names: Sequence[str]) -> None:
+    """``--import`` modules (the current folder first on the path), so that environments
+    and algorithms they register can be named."""
+    if names and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:
+            raise ValueError(f"--import {name!r} failed: {type(exc).__name__}: {exc}") from exc
+
+
+def _recent_mean(curves: np.ndarray, count: int = 10) -> float | None:
+    """Mean over runs of the last ``count`` finite values of each curve ``[..., iters]``.
+
+    Iterations in which no episode ended are NaN (long episodes leave many); runs without
+    any finished episode are left out, and ``None`` comes back only if no run has one.
+    """
+    rows = curves.reshape(-1, curves.shape[-1])
+    means = [row[np.isfinite(row)][-count:].mean() for row in rows if np.isfinite(row).any()]
+    return float(np.mean(means)) if means else None
+
+
+def _mean(x: np.ndarray) -> float | None:
+    return float(np.mean(x)) if x.size else None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    import jax
-
     import pgjax
-    from pgjax.algos import build_learner
-    from pgjax.callbacks import ProgressBar, metrics_rows, plot_curves, write_csv, write_jsonl
-    from pgjax.train import sweep_grid
+    from pgjax.api import run_config
+    from pgjax.callbacks import ProgressBar
+    from pgjax.writers import (
+        metrics_rows,
+        plot_training_run,
+        unique_run_dir,
+        write_csv,
+        write_json,
+        write_jsonl,
+    )
 
-    # Everything is checked before anything is compiled.
-    settings = parse_settings(args.set or [])
-    env, env_params = pgjax.make(args.env)
+    # Everything is parsed and checked before anything is compiled or written.
+    import_modules(args.imports or [])
     algo = pgjax.get_algo(args.algo)
+    settings = parse_settings(args.set or [], algo, args.algo)
     if args.steps is not None:
-        settings.setdefault("total_steps", int(args.steps))
-    config, hparams, train_cfg = pgjax.apply_settings(algo, settings)
+        from pgjax.settings import parse_text
+
+        settings["total_steps"] = parse_text(algo.settings()["total_steps"], args.steps)
+    env_options = parse_env_options(args.env_set or [])
     if args.seeds < 1:
         raise ValueError(f"--seeds={args.seeds} must be at least 1")
+    if args.seed < 0:
+        raise ValueError(f"--seed={args.seed} must be a non-negative integer")
     sweeps = parse_sweeps(args.sweep or [])
+    trainer, hparams = pgjax.make_trainer(args.env, args.algo, env_options or None,
+                                          **settings)
+    combos: list[dict[str, float]] = [{}]
     if sweeps:
-        hparams, combos = sweep_grid(hparams, sweeps, args.seeds)
-    else:
-        combos = [{}]
-    hparams.validate()
-    learner = build_learner(algo, env.spec, config, train_cfg)
-    trainer = pgjax.make_train(env, env_params, learner, train_cfg)
+        from pgjax.trainer import sweep_grid
+
+        _, combos = sweep_grid(hparams, sweeps, args.seeds)
     num_runs = len(combos) * args.seeds
-    out = Path(args.out or f"runs/{args.env}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
-    if out.exists() and (out / "metrics.jsonl").exists() and not args.overwrite:
-        raise ValueError(
-            f"--out {str(out)!r} already holds a run (metrics.jsonl); choose another folder "
-            "or pass --overwrite"
-        )
-    out.mkdir(parents=True, exist_ok=True)
-    record = {
-        "env": args.env,
-        "algo": args.algo,
-        "seeds": args.seeds,
-        "seed": args.seed,
-        "settings": settings,
-        "sweep": sweeps,
-        "learner_config": _to_json(config),
-        "hparams": _to_json(hparams),
-        "train_config": _to_json(train_cfg),
-        "iterations": trainer.num_iterations,
-        "rollout": [trainer.num_envs, trainer.num_steps],
-    }
-    (out / "config.json").write_text(json.dumps(record, indent=2))
-    print(
-        f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
-        f"seed(s), {trainer.num_iterations} "
-        f"iterations of {trainer.num_envs} envs x {trainer.num_steps} steps; output {out}",
-        file=sys.stderr,
-    )
+    trainer.check(hparams, num_runs)
+    if args.out:
+        out = Path(args.out)
+        if (out / "metrics.jsonl").exists() and not args.overwrite:
+            raise ValueError(f"--out {str(out)!r} already holds a run (metrics.jsonl); choose "
+                             "another folder or pass --overwrite")
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        out = unique_run_dir("runs", f"{args.env}-{args.algo}-seed{args.seed}")
+    config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
+                        trainer.settings)
+    write_json(out / "config.json", config)
+    steps = trainer.num_iterations * trainer.steps_per_iteration
+    budget = trainer.settings["total_steps"]
+    rounded = f" (total_steps {budget:,} rounded up to whole rollouts)" if steps != budget \
+        else ""
+    print(f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
+          f"seed(s), {trainer.num_iterations} iterations of {trainer.num_envs} envs x "
+          f"{trainer.num_steps} steps = {steps:,} steps per run{rounded}; output {out}",
+          file=sys.stderr)
     bar = None if args.quiet else ProgressBar()
-    result, timing = trainer.fit(
-        jax.random.key(args.seed), hparams, num_seeds=num_runs,
-        hparams_axis=0 if sweeps else None, callback=bar,
-    )
-    metrics = {k: np.asarray(v) for k, v in result.metrics.items()}
+    result = pgjax.train(args.env, args.algo, seed=args.seed, num_seeds=args.seeds,
+                         sweep=sweeps or None, callback=bar, env_options=env_options or None,
+                         **settings)
+    metrics = result.metrics
     rows = metrics_rows(metrics, trainer.steps_per_iteration)
     write_jsonl(out / "metrics.jsonl", rows)
     write_csv(out / "metrics.csv", rows)
-    x = np.atleast_2d(metrics["env_steps"]).mean(axis=0)
-    plot_curves(
-        out / "learning_curve.png",
-        {f"{args.algo} ({args.seeds} seed(s))": (x, metrics["episode_return"])},
-        "environment steps (mean over seeds)",
-        "mean episode return",
-        f"{args.algo} on {args.env}",
-    )
-    eval_returns = np.asarray(result.eval_returns).reshape(num_runs, -1)
-    per_run = eval_returns.mean(axis=-1) if eval_returns.size else np.full(num_runs, np.nan)
+    greedy_first = bool(trainer.config.eval_deterministic)
+    headline = "greedy" if greedy_first else "stochastic"
+    other = "stochastic" if greedy_first else "greedy"
+    eval_n = int(trainer.config.eval_episodes)
+    head = result.eval_returns.reshape(num_runs, -1)
+    if eval_n > 0:
+        second = result.evaluate(eval_n, greedy=not greedy_first, seed=args.seed + 1)
+        second = second.reshape(num_runs, -1)
+    else:
+        second = np.zeros((num_runs, 0))
+    per_run = head.mean(axis=-1) if head.size else np.full(num_runs, np.nan)
+    per_run_other = second.mean(axis=-1) if second.size else np.full(num_runs, np.nan)
     per_config = per_run.reshape(len(combos), args.seeds)
-    configs = [
-        {"hparams": combo, "eval_mean": float(np.mean(r)), "eval_std": float(np.std(r)),
-         "eval_per_seed": r.tolist()}
-        for combo, r in zip(combos, per_config, strict=True)
-    ]
-    best = int(np.nanargmax(per_config.mean(axis=1))) if np.isfinite(per_config).any() else 0
+    per_config_other = per_run_other.reshape(len(combos), args.seeds)
+    labels = [", ".join(f"{k}={v:g}" for k, v in c.items()) or f"{args.algo}" for c in combos]
+    x = np.atleast_2d(metrics["env_steps"]).mean(axis=0)
+    curves = np.atleast_2d(metrics["episode_return"])
+    plot_training_run(out / "learning_curve.png", x, curves, labels, args.seeds,
+                      eval_returns=per_run if head.size else None,
+                      eval_label=f"{headline} evaluation", title=f"{args.algo} on {args.env}")
+    configs = []
+    for label, combo, r, r2 in zip(labels, combos, per_config, per_config_other, strict=True):
+        configs.append({"label": label, "hparams": combo,
+                        "eval_mean": _mean(r[np.isfinite(r)]),
+                        "eval_std": float(np.std(r)) if np.isfinite(r).all() else None,
+                        "eval_per_seed": r.tolist(),
+                        f"{other}_eval_mean": _mean(r2[np.isfinite(r2)]),
+                        f"{other}_eval_per_seed": r2.tolist()})
+    finite = np.isfinite(per_config).all(axis=1)
+    best = int(np.argmax(np.where(finite, per_config.mean(axis=1), -np.inf))) \
+        if finite.any() else 0
     summary = {
-        "eval_mean_return": float(np.mean(per_run)),
-        "eval_episodes": int(eval_returns.shape[-1]),
+        "eval_mode": headline,
+        "eval_mean_return": _mean(per_run[np.isfinite(per_run)]),
+        f"{other}_eval_mean_return": _mean(per_run_other[np.isfinite(per_run_other)]),
+        "eval_episodes": eval_n,
         "configs": configs,
-        "best_config": configs[best],
-        "final_train_return": _recent_mean(np.asarray(metrics["episode_return"])),
-        **timing,
+        "best_config": configs[best] if sweeps else None,
+        "final_train_return": _recent_mean(curves),
+        "iterations": trainer.num_iterations,
+        "env_steps_per_run": steps,
+        **result.timing,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     for i, c in enumerate(configs):
         mark = " <- best" if (sweeps and i == best) else ""
-        label = ", ".join(f"{k}={v:g}" for k, v in c["hparams"].items()) or "defaults"
-        print(f"{label}: greedy return {c['eval_mean']:.1f} +- {c['eval_std']:.1f} over "
-              f"{args.seeds} seed(s) (per seed {np.round(c['eval_per_seed'], 1).tolist()}){mark}")
-    print(
-        f"greedy evaluation over {summary['eval_episodes']} episodes per run; compile "
-        f"{timing['compile_s']:.1f}s, run {timing['run_s']:.1f}s, "
-        f"{timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/"
-    )
+        if eval_n == 0:
+            print(f"{c['label']}: no evaluation (eval_episodes=0)")
+            continue
+        print(f"{c['label']}: {headline} return {c['eval_mean']:.1f} +- "
+              f"{c['eval_std'] or 0.0:.1f} over {args.seeds} seed(s) (per seed "
+              f"{np.round(c['eval_per_seed'], 1).tolist()}); {other} return "
+              f"{c[f'{other}_eval_mean']:.1f}{mark}")
+    print(f"{headline} evaluation over {eval_n} episodes per run; compile "
+          f"{result.timing['compile_s']:.1f}s, run {result.timing['run_s']:.1f}s, "
+          f"{result.timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/")
     return 0
 
 
 def cmd_envs(args: argparse.Namespace) -> int:
     import pgjax
 
+    import_modules(args.imports or [])
     for name, desc in pgjax.registered_envs().items():
         env, _ = pgjax.make(name)
         print(f"{name:24s} obs {env.observation_space.shape} act {env.action_space}  {desc}")
     return 0
 
 
+def algo_listing(name: str, env: str | None = None) -> list[str]:
+    """Lines listing every setting of algorithm ``name`` with its default (on ``env``, with
+    the per-environment defaults applied) and its meaning."""
+    import pgjax
+    from pgjax.algos import apply_settings, env_defaults
+    from pgjax.settings import describe
+
+    spec = pgjax.get_algo(name)
+    extra = env_defaults(spec, env)
+    config, hparams, loop = apply_settings(spec, extra, name)
+    where = f" on {env}" if env else ""
+    lines = [f"{name}: {spec.description}", f"settings{where} (name, default, type, allowed, "
+             "meaning); set them with --set name=value or pgjax.train(..., name=value):"]
+    lines += describe({"learner": config, "hyperparameters (sweepable)": hparams,
+                       "loop": loop})
+    if extra:
+        lines.append(f"defaults for {env}: " + ", ".join(f"{k}={v}" for k, v in extra.items()))
+    return lines
+
+
 def cmd_algos(args: argparse.Namespace) -> int:
     import pgjax
+    from pgjax.algos import env_defaults
 
+    import_modules(args.imports or [])
+    if args.env is not None:
+        pgjax.make(args.env)  # an unknown name fails here, with close matches
+    if args.name:
+        print("\n".join(algo_listing(args.name, args.env)))
+        return 0
     for name, desc in pgjax.registered_algos().items():
         print(f"{name:22s} {desc}")
+        if args.env is not None:
+            extra = env_defaults(pgjax.get_algo(name), args.env)
+            shown = ", ".join(f"{k}={v}" for k, v in extra.items()) or "the algorithm's own"
+            print(f"{'':22s}   defaults on {args.env}: {shown}")
+    if args.env is None:
+        print("\npgjax algos NAME lists the settings of one algorithm; --env NAME shows the "
+              "defaults that depend on the environment.")
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _train_epilog(argv: Sequence[str]) -> str:
+    """The settings of the algorithm named on the command line (or the default one)."""
+    algo = DEFAULT_ALGO
+    env = None
+    for i, word in enumerate(argv):
+        if word == "--algo" and i + 1 < len(argv):
+            algo = argv[i + 1]
+        elif word.startswith("--algo="):
+            algo = word.split("=", 1)[1]
+        elif word == "--env" and i + 1 < len(argv):
+            env = argv[i + 1]
+    try:
+        return "\n".join(algo_listing(algo, env))
+    except ValueError as exc:
+        return f"(settings unavailable: {exc})"
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    from pgjax import __version__
+
     parser = argparse.ArgumentParser(prog="pgjax", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="version", version=f"pgjax {__version__}")
     sub = parser.add_subparsers(dest="command")
-    train = sub.add_parser("train", help="train an algorithm on an environment")
+    wants_help = "train" in argv and ("-h" in argv or "--help" in argv)
+    train = sub.add_parser(
+        "train", help="train an algorithm on an environment",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_train_epilog(argv) if wants_help else None)
     train.add_argument("--env", default=DEFAULT_ENV, help=f"environment (default {DEFAULT_ENV})")
     train.add_argument("--algo", default=DEFAULT_ALGO, help=f"algorithm (default {DEFAULT_ALGO})")
     train.add_argument("--seeds", type=int, default=1, help="seeds trained at once with vmap")
-    train.add_argument("--seed", type=int, default=0, help="base PRNG seed")
-    train.add_argument("--steps", type=int, default=None, help="budget of env-step slots")
-    train.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
-                       help="vmap a grid over a numeric hyperparameter (repeatable)")
-    train.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="override a learner, hyperparameter or loop setting (repeatable)")
+    train.add_argument("--seed", type=int, default=0,
+                       help="first seed; run i uses seed + i (default 0)")
+    train.add_argument("--steps", default=None,
+                       help="budget of environment steps (total_steps; 1e5 is allowed)")
+    train.add_argument("--sweep", action="extend", nargs="+", metavar="KEY=V1,V2,...",
+                       help="vmap a grid over numeric hyperparameters")
+    train.add_argument("--set", action="extend", nargs="+", metavar="KEY=VALUE",
+                       help="learner, hyperparameter or loop settings (listed below)")
+    train.add_argument("--env-set", action="extend", nargs="+", metavar="KEY=VALUE",
+                       dest="env_set",
+                       help="environment options: constructor options, params fields, "
+                            "max_steps (e.g. --env-set slip_prob=0.1 max_steps=200)")
     train.add_argument("--out", default=None,
-                       help="output folder (default runs/<env>-<algo>-<time>)")
+                       help="output folder (default a new runs/<env>-<algo>-seed<seed>-<time>)")
     train.add_argument("--overwrite", action="store_true", help="reuse an --out that holds a run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    for p in (train,):
+        p.add_argument("--import", action="append", dest="imports", metavar="MODULE",
+                       help="import a module that registers environments or algorithms")
     train.set_defaults(fn=cmd_train)
-    sub.add_parser("envs", help="list environments").set_defaults(fn=cmd_envs)
-    sub.add_parser("algos", help="list algorithms").set_defaults(fn=cmd_algos)
+    envs = sub.add_parser("envs", help="list environments")
+    envs.add_argument("--import", action="append", dest="imports", metavar="MODULE")
+    envs.set_defaults(fn=cmd_envs)
+    algos = sub.add_parser("algos", help="list algorithms, or one algorithm's settings")
+    algos.add_argument("name", nargs="?", default=None, help="an algorithm: list its settings")
+    algos.add_argument("--env", default=None,
+                       help="show the defaults that depend on this environment")
+    algos.add_argument("--import", action="append", dest="imports", metavar="MODULE")
+    algos.set_defaults(fn=cmd_algos)
     return parser
-
-
-def _recent_mean(curves: np.ndarray, count: int = 10) -> float:
-    """Mean over runs of the last ``count`` finite values of each curve ``[..., iters]``.
-
-    Iterations in which no episode ended are NaN (long episodes leave many); runs without
-    any finished episode are left out, and NaN comes back only if no run has one.
-    """
-    rows = curves.reshape(-1, curves.shape[-1])
-    means = [row[np.isfinite(row)][-count:].mean() for row in rows if np.isfinite(row).any()]
-    return float(np.mean(means)) if means else float("nan")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pgjax`` command."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    load_plugins()
+    parser = build_parser(words)
+    args = parser.parse_args(words)
     if args.command is None:
         parser.print_help()
         return 2

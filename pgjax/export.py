@@ -5,27 +5,49 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import jax
+import numpy as np
+
 from pgjax.types import Array, Learner, PRNGKey
 
 
 def export_policy(
     learner: Learner, state: Any, deterministic: bool = True
-) -> Callable[..., Array]:
-    """``policy(obs[B, ...], key=None) -> action[B, ...]`` of a trained learner.
+) -> Callable[..., Any]:
+    """``policy(obs, key=None) -> action`` of a trained learner.
 
-    The learner's observation normalisation (its running statistics at export time) is
-    applied exactly as when acting and evaluating. A deterministic policy returns the
-    distribution's mode; a stochastic one needs ``key``.
+    ``obs`` is one observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``; the action
+    has the same leading shape. The learner's observation normalisation (its running
+    statistics at export time) is applied exactly as when acting and evaluating. A
+    deterministic policy returns the distribution's mode; a stochastic one needs ``key``.
+    Numpy (or list) input gives numpy output; JAX input gives JAX output. The function is
+    compiled once per input shape.
     """
     if learner.distribution is None:
         raise ValueError("this learner does not expose its policy distribution")
+    space = learner.spec.observation_space if learner.spec is not None else None
+    obs_ndim = len(space.shape) if space is not None else None
+    dtype = np.dtype(space.dtype) if space is not None else np.dtype(np.float32)
 
-    def policy(obs: Any, key: PRNGKey | None = None) -> Array:
+    def act(obs: Array, key: PRNGKey | None) -> Array:
         dist = learner.distribution(state, obs)
         if deterministic:
             return dist.mode()  # type: ignore[no-any-return]
-        if key is None:
-            raise ValueError("a stochastic exported policy needs key=")
         return dist.sample(key)  # type: ignore[no-any-return]
+
+    compiled = jax.jit(act)
+
+    def policy(obs: Any, key: PRNGKey | None = None) -> Any:
+        if not deterministic and key is None:
+            raise ValueError("a stochastic exported policy needs key=")
+        is_jax = isinstance(obs, jax.Array)
+        x = obs if is_jax else np.asarray(obs, dtype)
+        single = obs_ndim is not None and x.ndim == obs_ndim
+        if single:
+            x = x[None]
+        out = compiled(x, key)
+        if single:
+            out = out[0]
+        return out if is_jax else np.asarray(out)
 
     return policy

@@ -21,10 +21,11 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.algos.reinforce import ReinforceConfig, ReinforceHParams, make_reinforce
+from pgjax.algos.reinforce import ReinforceHParams
+from pgjax.api import make_trainer
 from pgjax.envs.gridworld import Gridworld
 from pgjax.envs.registry import make
-from pgjax.train import TrainConfig, Trainer, make_train
+from pgjax.trainer import Trainer
 
 CORRIDOR_V_STAR = -(6.0 + 4.0 * math.sqrt(2.0))
 CORRIDOR_P_STAR = 2.0 - math.sqrt(2.0)
@@ -40,8 +41,8 @@ def corridor_trainer(
     One episode per iteration, per-step SGD updates as in the book's pseudocode.
     ``max_steps`` cuts pathological episodes (cut as truncation, never as a terminal).
     """
-    env, params = make("ShortCorridor-v0")
-    config = ReinforceConfig(
+    trainer, _ = make_trainer(
+        "ShortCorridor-v0", "reinforce",
         estimator="reward_to_go",
         baseline="learned" if baseline else "none",
         policy="linear",
@@ -52,12 +53,10 @@ def corridor_trainer(
         discount_weights=True,
         min_prob=0.05,
         policy_init=CORRIDOR_THETA0,
+        num_envs=1, num_steps=max_steps, total_steps=max_steps * num_episodes,
+        eval_episodes=0,
     )
-    learner = make_reinforce(env.spec, config)
-    loop = TrainConfig(
-        num_envs=1, num_steps=max_steps, total_steps=max_steps * num_episodes, eval_episodes=0
-    )
-    return make_train(env, params, learner, loop)
+    return trainer
 
 
 def corridor_hparams(alpha: float | np.ndarray, alpha_w: float | np.ndarray = 2.0**-6
@@ -68,7 +67,7 @@ def corridor_hparams(alpha: float | np.ndarray, alpha_w: float | np.ndarray = 2.
         baseline_learning_rate=jnp.asarray(alpha_w, jnp.float32),
         gamma=1.0,
         entropy_coef=0.0,
-        max_grad_norm=float("inf"),
+        max_grad_norm=None,
     )
 
 
@@ -80,36 +79,32 @@ def bandit_trainer(num_steps: int = 1000, baseline: bool = True) -> Trainer:
     the book's companion code). Each run's testbed comes from
     ``env.sample_params(key)`` passed as the trainer's ``env_params``.
     """
-    env, params = make("TenArmedTestbed-v0")
-    config = ReinforceConfig(
+    trainer, _ = make_trainer(
+        "TenArmedTestbed-v0", "reinforce",
         estimator="reward_to_go",
         baseline="average" if baseline else "none",
         policy="linear",
         optimizer="sgd",
         per_step_updates=True,
+        num_envs=1, num_steps=1, total_steps=num_steps, eval_episodes=0,
     )
-    learner = make_reinforce(env.spec, config)
-    loop = TrainConfig(num_envs=1, num_steps=1, total_steps=num_steps, eval_episodes=0)
-    return make_train(env, params, learner, loop)
+    return trainer
 
 
 def aliased_trainer(num_iterations: int = 300, num_envs: int = 32) -> Trainer:
     """Batch REINFORCE with a learned baseline and a linear softmax over wall patterns."""
-    env, params = make("AliasedGridworld-v0")
-    config = ReinforceConfig(
+    steps = 100  # the environment's time limit
+    trainer, _ = make_trainer(
+        "AliasedGridworld-v0", "reinforce",
         estimator="reward_to_go",
         baseline="learned",
         policy="linear",
         baseline_net="linear",
         optimizer="adam",
-    )
-    learner = make_reinforce(env.spec, config)
-    steps = env.max_episode_steps or 100
-    loop = TrainConfig(
         num_envs=num_envs, num_steps=steps, total_steps=steps * num_envs * num_iterations,
         eval_episodes=200, eval_deterministic=False,
     )
-    return make_train(env, params, learner, loop)
+    return trainer
 
 
 def aliased_hparams() -> ReinforceHParams:

@@ -152,3 +152,69 @@ def nstep_returns(
         bootstrap = jnp.where(cut, next_value, following)
         g = rewards + gamma * jnp.where(terminated, 0.0, bootstrap)
     return g
+
+
+def advantages_and_targets(
+    rewards: Array,
+    values: Array,
+    next_values: Array,
+    terminated: Array,
+    truncated: Array,
+    gamma: float | Array,
+    lam: float | Array,
+    method: str = "gae",
+    n_step: int = 5,
+) -> tuple[Array, Array]:
+    """Advantages and value targets of one trajectory segment.
+
+    ``method="gae"``: GAE advantages, targets ``A + V`` (the lambda-returns);
+    ``method="nstep"``: n-step return targets, advantages ``G - V``. Both bootstrap a
+    truncated step from ``next_values`` (``V(final_obs)``) and never a terminated one;
+    the step after the segment bootstraps from ``next_values[T - 1]``.
+
+    Args:
+        rewards, values, next_values, terminated, truncated: ``[T]``; ``values[t]`` is
+            ``V(obs[t])`` and ``next_values[t]`` is ``V(final_obs[t])``.
+        gamma, lam: discount and GAE trace parameter.
+        method: ``"gae"`` or ``"nstep"``.
+        n_step: steps of the n-step return.
+
+    Returns:
+        ``(advantages[T], targets[T])``.
+    """
+    if method == "gae":
+        adv = gae(rewards, values, terminated, truncated, next_values, next_values[-1],
+                  gamma, lam)
+        return adv, adv + values
+    targets = nstep_returns(rewards, terminated, truncated, next_values, gamma, n_step)
+    return targets - values, targets
+
+
+def batch_advantages_and_targets(
+    rewards: Array,
+    values: Array,
+    next_values: Array,
+    terminated: Array,
+    truncated: Array,
+    gamma: float | Array,
+    lam: float | Array,
+    method: str = "gae",
+    n_step: int = 5,
+) -> tuple[Array, Array]:
+    """``advantages_and_targets`` vmapped over the environments of ``[T, B]`` arrays."""
+    return jax.vmap(  # type: ignore[no-any-return]
+        lambda r, v, nv, te, tr: advantages_and_targets(r, v, nv, te, tr, gamma, lam, method,
+                                                        n_step),
+        in_axes=1, out_axes=1,
+    )(rewards, values, next_values, terminated, truncated)
+
+
+def normalize_advantages(advantage: Array) -> Array:
+    """Standardise advantages over the (mini)batch: zero mean, unit std, ``[N]``."""
+    return (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+
+
+def explained_variance(prediction: Array, target: Array) -> Array:
+    """``1 - Var[target - prediction] / Var[target]`` over ``[N]`` (NaN for a constant target)."""
+    var = jnp.var(target)
+    return jnp.where(var > 0, 1.0 - jnp.var(target - prediction) / var, jnp.nan)

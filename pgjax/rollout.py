@@ -14,7 +14,6 @@ from pgjax.ops import block_length
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
-PREDRAW_BYTES = 64 * 2**20  # largest block of reset states drawn before a rollout
 
 
 class RolloutCarry(NamedTuple):
@@ -40,71 +39,16 @@ def reset_batch(key: PRNGKey, env: Environment, env_params: Any, num_envs: int) 
     return RolloutCarry(state, ts.obs)
 
 
-def rollout(
-    key: PRNGKey,
-    env: Environment,
-    env_params: Any,
-    act_fn: ActFn,
-    carry: RolloutCarry,
-    num_steps: int,
-    episode_mode: bool = False,
-) -> tuple[RolloutCarry, Transition]:
-    """Collect ``num_steps`` steps from each of ``B`` environments.
+def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: bool
+             ) -> Callable[..., tuple[RolloutCarry, Array, Transition]]:
+    """One step of ``B`` environments: act, step, record the transition."""
 
-    Args:
-        key: PRNG key.
-        env: the environment with episode statistics (``training_env``), auto-resetting
-            in stream mode. When ``env`` is an ``AutoReset``, the resets of all ``T x B``
-            steps are drawn before the loop in one batched call (the same draws, from the
-            same keys, that ``env.step`` would make; on a CPU each small PRNG call inside
-            the loop costs more than a CartPole step), unless those states would take
-            more than ``PREDRAW_BYTES``.
-        env_params: its params (shared by the batch).
-        act_fn: ``act_fn(key, obs[B, ...]) -> (action[B, ...], log_prob[B])``.
-        carry: states and observations of the ``B`` environments.
-        num_steps: ``T``.
-        episode_mode: if true, only the first episode of each environment counts: later
-            steps get ``valid = False``, and an episode still running at step ``T - 1`` is
-            marked ``truncated`` there (a cut, not a terminal).
-
-    Returns:
-        The new carry and a ``Transition`` with leaves ``[T, B, ...]``.
-    """
-    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
-    # All keys of the rollout in one batched split, and with AutoReset all reset draws in
-    # one batched call: on CPU each small threefry call costs microseconds, more than a
-    # CartPole step, so none is made inside the loop for resets.
-    keys = jax.random.split(key, (num_steps, num_envs + 1))
-    act_keys, env_keys = keys[:, 0], keys[:, 1:]
-    # the AutoReset whose resets are drawn ahead, if any: only where the drawn states are
-    # small (Brax states are not)
-    auto = env if isinstance(env, AutoReset) and not episode_mode else None
-    if auto is not None:
-        one = jax.eval_shape(auto.env.reset, key, env_params)
-        size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(one))
-        if size * num_steps * num_envs > PREDRAW_BYTES:
-            auto = None
-    resets: Any = None
-    if auto is not None:
-        env_keys, reset_keys = jax.vmap(jax.vmap(auto.split_key))(env_keys)
-        draw = jax.vmap(jax.vmap(auto.env.reset, in_axes=(0, None)), in_axes=(0, None))
-        resets = draw(reset_keys, env_params)
-
-    def env_step(step_keys: PRNGKey, state: Any, action: Array, reset: Any
-                 ) -> tuple[Any, Any]:
-        if auto is not None:
-            return jax.vmap(auto.step_or_reset, in_axes=(0, 0, 0, None, 0))(
-                step_keys, state, action, env_params, reset
-            )
-        return jax.vmap(env.step, in_axes=(0, 0, 0, None))(step_keys, state, action,
-                                                            env_params)
-
-    def one_step(
-        c: RolloutCarry, alive: Array, xs: tuple[PRNGKey, PRNGKey, Any]
-    ) -> tuple[RolloutCarry, Array, Transition]:
-        k_act, step_keys, reset = xs
+    def one_step(c: RolloutCarry, alive: Array, xs: tuple[PRNGKey, PRNGKey, Any]
+                 ) -> tuple[RolloutCarry, Array, Transition]:
+        k_act, step_keys, predrawn = xs
         action, log_prob = act_fn(k_act, c.obs)
-        env_state, ts = env_step(step_keys, c.env_state, action, reset)
+        env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
+            step_keys, c.env_state, action, env_params, predrawn)
         info = dict(ts.info)
         episode: EpisodeInfo = info.pop("episode")
         done = ts.terminated | ts.truncated
@@ -123,22 +67,92 @@ def rollout(
         still = alive & ~done if episode_mode else alive
         return RolloutCarry(env_state, ts.obs), still, trans
 
-    xs = (act_keys, env_keys, resets)
+    return one_step
+
+
+def _step_inputs(key: PRNGKey, env: Environment, env_params: Any, num_steps: int,
+                 num_envs: int, predraw: bool) -> tuple[PRNGKey, PRNGKey, Any]:
+    # All keys of the rollout in one batched split, and what the environment draws ahead
+    # in one batched call: on CPU each small threefry call costs microseconds, more than a
+    # CartPole step.
+    keys = jax.random.split(key, (num_steps, num_envs + 1))
+    act_keys, env_keys = keys[:, 0], keys[:, 1:]
+    predrawn = None
+    if predraw:
+        env_keys, predrawn = env.predraw(env_keys, env_params)
+    return act_keys, env_keys, predrawn
+
+
+def rollout_stream(
+    key: PRNGKey,
+    env: Environment,
+    env_params: Any,
+    act_fn: ActFn,
+    carry: RolloutCarry,
+    num_steps: int,
+) -> tuple[RolloutCarry, Transition]:
+    """Collect ``num_steps`` steps from each of ``B`` continuing environments.
+
+    Args:
+        key: PRNG key.
+        env: the environment with episode statistics and automatic resets
+            (``training_env``); whatever it can draw ahead (``env.predraw``: the resets of
+            an ``AutoReset`` anywhere in the stack) is drawn for all ``T x B`` steps
+            before the loop.
+        env_params: its params (shared by the batch).
+        act_fn: ``act_fn(key, obs[B, ...]) -> (action[B, ...], log_prob[B])``.
+        carry: states and observations of the ``B`` environments.
+        num_steps: ``T``.
+
+    Returns:
+        The new carry and a ``Transition`` with leaves ``[T, B, ...]``.
+    """
+    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
+    xs = _step_inputs(key, env, env_params, num_steps, num_envs, predraw=True)
+    one_step = _step_fn(env, env_params, act_fn, episode_mode=False)
     alive0 = jnp.ones((num_envs,), bool)
 
-    def scan_step(
-        state: tuple[RolloutCarry, Array], step_xs: Any
-    ) -> tuple[tuple[RolloutCarry, Array], Transition]:
+    def scan_step(c: RolloutCarry, step_xs: Any) -> tuple[RolloutCarry, Transition]:
+        c, _, trans = one_step(c, alive0, step_xs)
+        return c, trans
+
+    return jax.lax.scan(scan_step, carry, xs)  # type: ignore[no-any-return]
+
+
+def rollout_episodes(
+    key: PRNGKey,
+    env: Environment,
+    env_params: Any,
+    act_fn: ActFn,
+    carry: RolloutCarry,
+    num_steps: int,
+) -> tuple[RolloutCarry, Transition]:
+    """The first episode of each of ``B`` environments, cut at ``num_steps`` steps.
+
+    Steps after an environment's episode ended are padding (``valid = False``, zeros); an
+    episode still running at step ``T - 1`` is marked ``truncated`` there (a cut, not a
+    terminal). The loop stops as soon as every episode has ended; the keys of step ``t``
+    are those a full scan would use.
+
+    Args:
+        key, env, env_params, act_fn, carry, num_steps: as for ``rollout_stream`` (the
+            environment needs no automatic reset: ``training_env(env, episode_mode=True)``).
+
+    Returns:
+        The carry after the last step run and a ``Transition`` with leaves ``[T, B, ...]``.
+    """
+    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
+    xs = _step_inputs(key, env, env_params, num_steps, num_envs, predraw=False)
+    one_step = _step_fn(env, env_params, act_fn, episode_mode=True)
+    alive0 = jnp.ones((num_envs,), bool)
+
+    def scan_step(state: tuple[RolloutCarry, Array], step_xs: Any
+                  ) -> tuple[tuple[RolloutCarry, Array], Transition]:
         c, a, trans = one_step(*state, step_xs)
         return (c, a), trans
 
-    if not episode_mode:
-        (carry, _), batch = jax.lax.scan(scan_step, (carry, alive0), xs)
-        return carry, batch
-
-    # Episode mode stops as soon as every episode has ended: the remaining slots keep
-    # zeros with valid = False, and the keys of step t are those a scan would use. Steps
-    # run in blocks (a scan inside a while loop), so the buffer is written once per block.
+    # Steps run in blocks (a scan inside a while loop), so the buffer is written once per
+    # block and the loop can stop early.
     block = block_length(num_steps)
     _, _, example = jax.eval_shape(one_step, carry, alive0, jax.tree.map(lambda x: x[0], xs))
     buffer = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
@@ -203,7 +217,7 @@ def run_episodes(
     wrapped = training_env(env, episode_mode=True)
     k_reset, k_run = jax.random.split(key)
     carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
-    _, batch = rollout(k_run, wrapped, env_params, act_fn, carry, max_steps, episode_mode=True)
+    _, batch = rollout_episodes(k_run, wrapped, env_params, act_fn, carry, max_steps)
     valid = batch.valid
     returns = jnp.sum(jnp.where(valid, batch.reward, 0.0), axis=0)
     lengths = jnp.sum(valid, axis=0)

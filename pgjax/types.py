@@ -81,27 +81,46 @@ class Transition(NamedTuple):
     info: dict[str, Any]
 
 
+class RunShape(NamedTuple):
+    """The shape of a training run, given to every learner factory by the trainer.
+
+    Attributes:
+        num_envs: parallel environments ``B`` per rollout.
+        num_steps: rollout length ``T`` (steps per environment per iteration).
+        num_iterations: iterations (rollouts and updates) of the run.
+    """
+
+    num_envs: int
+    num_steps: int
+    num_iterations: int
+
+
 class Learner(NamedTuple):
     """A gradient method as a bundle of pure functions (built by a factory).
 
+    Factories have the signature ``make(env_spec, config, shape: RunShape) -> Learner``;
+    the trainer calls them with the run's shape, so nothing copies loop settings into
+    learner configs.
+
     Attributes:
         init: ``init(key, hparams) -> state``.
-        act: ``act(state, obs[B, ...], key, deterministic) -> (action[B, ...], log_prob[B])``.
+        act: ``act(key, state, obs[B, ...], deterministic=False) -> (action[B, ...],
+            log_prob[B])``; the key comes first, as in every random function.
         update: ``update(state, batch: Transition[T, B], key, hparams) -> (state, metrics)``.
         rollout_mode: ``"episodes"`` (each update sees whole episodes, started afresh) or
             ``"stream"`` (environments continue across updates).
-        check_rollout: optional ``check_rollout(num_envs, num_steps)`` that raises
-            ``ValueError`` for a rollout shape the learner cannot use.
         distribution: ``distribution(state, obs[B, ...])`` the policy's action distribution,
             with any observation normalisation applied as when acting.
         value: ``value(state, obs[B, ...]) -> [B]`` the critic or baseline (``None`` if the
             learner has none).
+        spec: the ``EnvSpec`` the learner was built for (checked against the environment
+            when the trainer is built; ``None`` skips that check).
     """
 
     init: Any
     act: Any
     update: Any
     rollout_mode: str = "episodes"
-    check_rollout: Any = None
     distribution: Any = None
     value: Any = None
+    spec: Any = None

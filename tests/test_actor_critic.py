@@ -15,19 +15,16 @@ import pgjax
 from pgjax.algos import (
     ActorCriticConfig,
     ActorCriticHParams,
-    OnlineACConfig,
-    OnlineACHParams,
-    build_learner,
     clipped_surrogate,
     conjugate_gradient,
     fisher_vector_product,
-    normalize_advantages,
 )
 from pgjax.distributions import kl_divergence
 from pgjax.nets import make_linear_softmax
 from pgjax.normalize import normalize
-from pgjax.returns import nstep_returns
-from pgjax.train import TrainConfig, sweep_grid
+from pgjax.returns import normalize_advantages, nstep_returns
+from pgjax.trainer import sweep_grid
+from pgjax.types import RunShape
 
 
 def test_clipped_objective_hand_values() -> None:
@@ -62,29 +59,23 @@ def test_nstep_returns_hand_example() -> None:
 # -- probes ---------------------------------------------------------------------------
 
 _ALGOS = {
-    "ppo": (ActorCriticConfig(hidden_sizes=(16,), num_minibatches=2, anneal_lr=False),
-            ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0),
-            TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 150, eval_episodes=0)),
-    "a2c": (ActorCriticConfig(objective="a2c", hidden_sizes=(16,), num_epochs=1,
-                              num_minibatches=1, normalize_advantages=False, anneal_lr=False),
-            ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0),
-            TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 300, eval_episodes=0)),
-    "actor_critic": (OnlineACConfig(hidden_sizes=(16,), optimizer="adam",
-                                    discount_weights=False),
-                     OnlineACHParams(learning_rate=3e-3, value_learning_rate=1e-2),
-                     TrainConfig(num_envs=8, num_steps=1, total_steps=8 * 2000,
-                                 eval_episodes=0)),
+    "ppo": dict(hidden_sizes=(16,), num_minibatches=2, anneal_lr=False, learning_rate=3e-3,
+                entropy_coef=0.0, num_envs=8, num_steps=8, total_steps=8 * 8 * 150,
+                eval_episodes=0),
+    "a2c": dict(hidden_sizes=(16,), learning_rate=3e-3, entropy_coef=0.0, gae_lambda=0.95,
+                num_envs=8, num_steps=8, total_steps=8 * 8 * 300, eval_episodes=0),
+    "actor_critic": dict(hidden_sizes=(16,), optimizer="adam", discount_weights=False,
+                         learning_rate=3e-3, value_learning_rate=1e-2, num_envs=8,
+                         num_steps=1, total_steps=8 * 2000, eval_episodes=0),
 }
 
 
 @cache
 def _probe_run(algo: str, probe: int):
-    config, hparams, loop = _ALGOS[algo]
-    env, params = pgjax.make(f"Probe{probe}-v0")
-    learner = build_learner(pgjax.get_algo(algo), env.spec, config, loop)
-    trainer = pgjax.make_train(env, params, learner, loop)
+    trainer, hparams = pgjax.make_trainer(f"Probe{probe}-v0", algo, **_ALGOS[algo])
     out = jax.jit(trainer)(jax.random.key(probe), hparams)
-    model = env.model(params)
+    model = trainer.env.model(trainer.env_params)
+    learner = trainer.learner
     values = np.asarray(learner.value(out.state, model.obs))
     probs = np.asarray(learner.distribution(out.state, model.obs).probs)
     return values, probs, float(hparams.gamma)
@@ -112,17 +103,9 @@ def test_probe_environments(algo: str, probe: int) -> None:
 # -- CartPole -------------------------------------------------------------------------
 
 
-def _cartpole(name: str, **train: int):
-    env, params = pgjax.make("CartPole-v1")
-    algo = pgjax.get_algo(name)
-    loop = dataclasses.replace(algo.train, **train)
-    learner = build_learner(algo, env.spec, algo.config, loop)
-    return pgjax.make_train(env, params, learner, loop), algo.hparams
-
-
 def test_ppo_solves_cartpole_for_several_seeds_vmapped() -> None:
-    trainer, hp = _cartpole("ppo")
-    out, timing = trainer.fit(jax.random.key(0), hp, num_seeds=4)
+    out = pgjax.train("CartPole-v1", "ppo", num_seeds=4)
+    hp = out.hparams
     per_seed = np.asarray(out.eval_returns).mean(axis=1)
     assert per_seed.shape == (4,) and np.all(per_seed >= 475), per_seed
     m = out.metrics
@@ -131,13 +114,13 @@ def test_ppo_solves_cartpole_for_several_seeds_vmapped() -> None:
     for key in ("policy_loss", "value_loss", "entropy", "explained_variance", "grad_norm"):
         assert key in m
     lr = np.asarray(m["learning_rate"])[0]
-    assert lr[0] == pytest.approx(hp.learning_rate) and lr[-1] < 0.01 * hp.learning_rate
+    assert lr[0] == pytest.approx(hp.learning_rate) and lr[-1] == 0.0
+    assert np.all(np.diff(lr) < 0) and lr.min() >= 0.0
 
 
 @pytest.mark.parametrize("name, steps", [("a2c", 300_000), ("trpo", 200_000)])
 def test_a2c_and_trpo_improve_cartpole(name: str, steps: int) -> None:
-    trainer, hp = _cartpole(name, total_steps=steps)
-    out, _ = trainer.fit(jax.random.key(1), hp, num_seeds=2)
+    out = pgjax.train("CartPole-v1", name, seed=1, num_seeds=2, total_steps=steps)
     returns = np.asarray(out.metrics["episode_return"])
     first = np.nanmean(returns[:, :5])
     final = float(np.asarray(out.eval_returns).mean())
@@ -146,25 +129,29 @@ def test_a2c_and_trpo_improve_cartpole(name: str, steps: int) -> None:
 
 def test_observation_normalisation_is_used_when_acting() -> None:
     env, params = pgjax.make("CartPole-v1")
-    cfg = ActorCriticConfig(hidden_sizes=(8,), normalize_observations=True, scale_rewards=True,
-                            num_envs=4)
-    learner = pgjax.algos.make_actor_critic(env.spec, cfg)
-    loop = TrainConfig(num_envs=4, num_steps=16, total_steps=4 * 16 * 3, eval_episodes=2)
-    out = jax.jit(pgjax.make_train(env, params, learner, loop))(jax.random.key(0),
-                                                                ActorCriticHParams())
+    cfg = ActorCriticConfig(hidden_sizes=(8,), normalize_observations=True, scale_rewards=True)
+    trainer, hp = pgjax.make_trainer("CartPole-v1", "ppo", hidden_sizes=(8,),
+                                     normalize_observations=True, scale_rewards=True,
+                                     num_envs=4, num_steps=16, total_steps=4 * 16 * 3,
+                                     eval_episodes=2)
+    learner = trainer.learner
+    out = jax.jit(trainer)(jax.random.key(0), hp)
     stats = out.state.obs_stats
     assert float(stats.weight) > 100 and float(jnp.abs(stats.mean).max()) > 0
     assert float(out.state.return_stats.weight) > 100
     obs = jax.random.normal(jax.random.key(1), (5, 4))
     raw = pgjax.algos.make_actor_critic(env.spec, dataclasses.replace(
-        cfg, normalize_observations=False))
+        cfg, normalize_observations=False), trainer.shape)
     expected = raw.distribution(out.state, normalize(stats, obs, cfg.obs_clip)).logits
     np.testing.assert_allclose(learner.distribution(out.state, obs).logits, expected,
                                rtol=1e-6)
     exported = pgjax.export_policy(learner, out.state)
-    greedy, _ = learner.act(out.state, obs, jax.random.key(2), True)
+    greedy, _ = learner.act(jax.random.key(2), out.state, obs, True)
     np.testing.assert_array_equal(exported(obs), greedy)
     np.testing.assert_array_equal(exported(obs), jnp.argmax(expected, axis=-1))
+    # one observation or a batch; numpy in, numpy out
+    one = exported(np.asarray(obs[0]))
+    assert isinstance(one, np.ndarray) and one.shape == () and int(one) == int(greedy[0])
 
 
 def test_reward_scaling_divides_by_the_running_std_of_the_discounted_return() -> None:
@@ -172,7 +159,7 @@ def test_reward_scaling_divides_by_the_running_std_of_the_discounted_return() ->
     num_envs, num_steps, gamma = 3, 40, 0.9
     wrapped = pgjax.rollout.training_env(env)
     carry = pgjax.rollout.reset_batch(jax.random.key(0), wrapped, params, num_envs)
-    _, batch = pgjax.rollout.rollout(
+    _, batch = pgjax.rollout.rollout_stream(
         jax.random.key(1), wrapped, params,
         lambda k, o: (jax.random.bernoulli(k, 0.5, o.shape[:1]).astype(jnp.int32),
                       jnp.full(o.shape[:1], -jnp.log(2.0))),
@@ -180,9 +167,10 @@ def test_reward_scaling_divides_by_the_running_std_of_the_discounted_return() ->
     batch = batch._replace(reward=jax.random.normal(jax.random.key(2), batch.reward.shape))
     done = np.asarray(batch.terminated | batch.truncated)
     assert done.any()  # episodes end inside the batch: the running return restarts
-    cfg = ActorCriticConfig(hidden_sizes=(8,), scale_rewards=True, num_envs=num_envs,
-                            num_epochs=1, num_minibatches=1, anneal_lr=False)
-    learner = pgjax.algos.make_actor_critic(env.spec, cfg)
+    cfg = ActorCriticConfig(hidden_sizes=(8,), scale_rewards=True, num_epochs=1,
+                            num_minibatches=1, anneal_lr=False)
+    shape = RunShape(num_envs, num_steps, 10)
+    learner = pgjax.algos.make_actor_critic(env.spec, cfg, shape)
     hp = ActorCriticHParams(gamma=gamma, learning_rate=1e-2)
     state = learner.init(jax.random.key(3), hp)
     update = jax.jit(learner.update)
@@ -203,7 +191,8 @@ def test_reward_scaling_divides_by_the_running_std_of_the_discounted_return() ->
     big = batch._replace(reward=batch.reward * 10.0)
     flat_big = ravel_pytree(update(state, big, jax.random.key(4), hp)[0].params)[0]
     np.testing.assert_allclose(flat_big, flat, rtol=1e-3, atol=1e-5)
-    plain = pgjax.algos.make_actor_critic(env.spec, dataclasses.replace(cfg, scale_rewards=False))
+    plain = pgjax.algos.make_actor_critic(env.spec, dataclasses.replace(cfg, scale_rewards=False),
+                                          shape)
     p_state = plain.init(jax.random.key(3), hp)
     a = ravel_pytree(jax.jit(plain.update)(p_state, batch, jax.random.key(4), hp)[0].params)[0]
     b = ravel_pytree(jax.jit(plain.update)(p_state, big, jax.random.key(4), hp)[0].params)[0]
@@ -211,13 +200,9 @@ def test_reward_scaling_divides_by_the_running_std_of_the_discounted_return() ->
 
 
 def test_shared_network_learns_probe_5() -> None:
-    env, params = pgjax.make("Probe5-v0")
-    cfg = ActorCriticConfig(hidden_sizes=(16,), num_minibatches=2, anneal_lr=False,
-                            shared_network=True)
-    loop = TrainConfig(num_envs=8, num_steps=8, total_steps=8 * 8 * 150, eval_episodes=0)
-    learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
-    out = jax.jit(pgjax.make_train(env, params, learner, loop))(
-        jax.random.key(0), ActorCriticHParams(learning_rate=3e-3, entropy_coef=0.0))
+    trainer, hp = pgjax.make_trainer("Probe5-v0", "ppo", **_ALGOS["ppo"], shared_network=True)
+    env, params, learner = trainer.env, trainer.env_params, trainer.learner
+    out = jax.jit(trainer)(jax.random.key(0), hp)
     assert set(out.state.params) == {"shared"}
     obs = env.model(params).obs
     probs = np.asarray(learner.distribution(out.state, obs).probs)
@@ -262,16 +247,13 @@ def test_fisher_vector_product_matches_explicit_fisher_and_cg_solves_it() -> Non
 
 @cache
 def _small_ppo():
-    env, params = pgjax.make("CartPole-v1")
-    loop = TrainConfig(num_envs=4, num_steps=32, total_steps=4 * 32 * 4, eval_episodes=2)
-    cfg = ActorCriticConfig(hidden_sizes=(8,), num_minibatches=2)
-    learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
-    return pgjax.make_train(env, params, learner, loop)
+    return pgjax.make_trainer("CartPole-v1", "ppo", hidden_sizes=(8,), num_minibatches=2,
+                              num_envs=4, num_steps=32, total_steps=4 * 32 * 4,
+                              eval_episodes=2)
 
 
 def test_sweep_of_three_learning_rates_by_two_seeds_equals_six_runs() -> None:
-    trainer = _small_ppo()
-    base = ActorCriticHParams()
+    trainer, base = _small_ppo()
     stacked, combos = sweep_grid(base, {"learning_rate": [1e-4, 1e-3, 1e-2]}, num_seeds=2)
     assert [c["learning_rate"] for c in combos] == [1e-4, 1e-3, 1e-2]
     keys = jax.random.split(jax.random.key(0), 6)
@@ -287,38 +269,35 @@ def test_sweep_of_three_learning_rates_by_two_seeds_equals_six_runs() -> None:
 
 
 def test_actor_critic_bad_input() -> None:
-    env, params = pgjax.make("CartPole-v1")
-    learner = pgjax.algos.make_actor_critic(env.spec, ActorCriticConfig(num_minibatches=3))
     with pytest.raises(ValueError, match="num_minibatches=3 does not divide the batch of "
                                          "num_envs x num_steps = 4 x 128 = 512"):
-        pgjax.make_train(env, params, learner, TrainConfig(num_envs=4, num_steps=128))
-    with pytest.raises(ValueError, match=r"gae_lambda=1.5 is outside the allowed range \[0"):
-        ActorCriticHParams(gae_lambda=1.5).validate()
+        pgjax.make_trainer("CartPole-v1", "ppo", num_minibatches=3)
+    with pytest.raises(ValueError, match=r"gae_lambda=1.5 is not allowed: the allowed range "
+                                         r"is \[0, 1\]"):
+        ActorCriticHParams(gae_lambda=1.5)
     with pytest.raises(ValueError, match="gae_lambda=-0.1"):
-        ActorCriticHParams(gae_lambda=-0.1).validate()
-    with pytest.raises(ValueError, match=r"clip_eps=0.0 is outside the allowed range \(0"):
-        ActorCriticHParams(clip_eps=0.0).validate()
+        ActorCriticHParams().replace(gae_lambda=-0.1)
+    with pytest.raises(ValueError, match=r"clip_eps=0.0 is not allowed: the allowed range is "
+                                         r"\(0, inf\)"):
+        ActorCriticHParams(clip_eps=0.0)
     with pytest.raises(ValueError, match="value_clip_eps=-1.0"):
-        ActorCriticHParams(value_clip_eps=-1.0).validate()
+        ActorCriticHParams(value_clip_eps=-1.0)
     with pytest.raises(ValueError, match="cannot sweep 'num_envs'"):
         sweep_grid(ActorCriticHParams(), {"num_envs": [4, 8]})
-    with pytest.raises(ValueError, match="objective='ppo2' is not allowed"):
-        ActorCriticConfig(objective="ppo2").validate()
-    with pytest.raises(ValueError, match="num_steps=4: the online actor-critic updates every"):
-        pgjax.make_train(env, params, pgjax.algos.make_online_actor_critic(env.spec),
-                         TrainConfig(num_envs=1, num_steps=4))
+    with pytest.raises(ValueError, match="objective='ppo2' is not allowed: one of 'clip'"):
+        ActorCriticConfig(objective="ppo2")
+    with pytest.raises(ValueError, match="num_steps=4 is not allowed: the online actor-critic"):
+        pgjax.make_trainer("CartPole-v1", "actor_critic", num_envs=1, num_steps=4)
 
 
 def test_target_kl_stops_the_epochs_early() -> None:
-    env, params = pgjax.make("CartPole-v1")
-    loop = TrainConfig(num_envs=4, num_steps=32, total_steps=4 * 32 * 3, eval_episodes=0)
     runs = {}
     for target in (None, 1e-9):
-        cfg = ActorCriticConfig(hidden_sizes=(8,), num_minibatches=2, num_epochs=4,
-                                target_kl=target)
-        learner = build_learner(pgjax.get_algo("ppo"), env.spec, cfg, loop)
-        out = jax.jit(pgjax.make_train(env, params, learner, loop))(
-            jax.random.key(0), ActorCriticHParams(learning_rate=1e-2))
+        trainer, hp = pgjax.make_trainer(
+            "CartPole-v1", "ppo", hidden_sizes=(8,), num_minibatches=2, num_epochs=4,
+            target_kl=target, learning_rate=1e-2, anneal_lr=False, num_envs=4, num_steps=32,
+            total_steps=4 * 32 * 3, eval_episodes=0)
+        out = jax.jit(trainer)(jax.random.key(0), hp)
         runs[target] = np.asarray(out.metrics["epochs_run"])
     np.testing.assert_array_equal(runs[None], [4, 4, 4])
     np.testing.assert_array_equal(runs[1e-9], [1, 1, 1])  # the first epoch always runs

@@ -1,14 +1,26 @@
-"""The command line: listings, a short training run, and errors before compiling."""
+"""The command line: listings, short training runs, typed settings, errors before compiling."""
 
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+import pgjax
 from pgjax.cli import main, parse_settings
+
+
+def _strict_json(path: Path) -> Any:
+    """Parse JSON refusing NaN and Infinity (Python's json accepts them by default)."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"{path.name} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
 
 
 def test_envs_and_algos_list(capsys: pytest.CaptureFixture[str]) -> None:
@@ -17,7 +29,32 @@ def test_envs_and_algos_list(capsys: pytest.CaptureFixture[str]) -> None:
     assert "CartPole-v1" in out and "ShortCorridor-v0" in out and "AliasedGridworld-v0" in out
     assert main(["algos"]) == 0
     out = capsys.readouterr().out
-    assert "reinforce_baseline" in out and "reinforce_rtg" in out
+    assert "reinforce_baseline" in out and "reinforce_rtg" in out and "``" not in out
+
+
+def test_algos_lists_every_setting_with_default_and_meaning(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["algos", "ppo"]) == 0
+    out = capsys.readouterr().out
+    for name in pgjax.get_algo("ppo").settings():
+        assert f"  {name} " in out, name
+    assert "learning_rate" in out and "0.00025" in out and "optimiser step size" in out
+    assert "num_minibatches" in out and "total_steps" in out and "500000" in out
+    assert main(["algos", "reinforce", "--env", "Bandit-v0"]) == 0
+    out = capsys.readouterr().out
+    assert "defaults for Bandit-v0" in out and "num_steps=1" in out
+    assert main(["algos", "--env", "ShortCorridor-v0"]) == 0
+    assert "gamma=1.0" in capsys.readouterr().out
+
+
+def test_version_and_train_help(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and pgjax.__version__ in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["train", "--algo", "trpo", "--help"])
+    out = capsys.readouterr().out
+    assert "max_kl" in out and "cg_iterations" in out and "trust-region size" in out
 
 
 def test_train_writes_metrics_config_and_curve(tmp_path: Path,
@@ -25,23 +62,30 @@ def test_train_writes_metrics_config_and_curve(tmp_path: Path,
     out = tmp_path / "run"
     code = main([
         "train", "--env", "ShortCorridor-v0", "--algo", "reinforce", "--seeds", "2",
-        "--steps", "4000", "--set", "num_envs=4", "--set", "num_steps=100",
-        "--set", "policy=linear", "--set", "eval_episodes=3", "--out", str(out),
+        "--steps", "4e3", "--set", "num_envs=4", "num_steps=100", "policy=linear",
+        "eval_episodes=3", "--out", str(out),
     ])
     assert code == 0
     captured = capsys.readouterr()
     assert "steps/s" in captured.err and "left" in captured.err
-    assert "greedy evaluation" in captured.out
-    lines = (out / "metrics.jsonl").read_text().splitlines()
-    rows = [json.loads(line) for line in lines]
+    assert "greedy return" in captured.out and "defaults:" not in captured.out
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 2 * 10 and {r["run"] for r in rows} == {0, 1}
     assert "episode_return" in rows[0] and "grad_norm" in rows[0]
-    config = json.loads((out / "config.json").read_text())
-    assert config["learner_config"]["policy"] == "linear" and config["iterations"] == 10
+    config = _strict_json(out / "config.json")
+    assert config["policy"] == "linear" and config["total_steps"] == 4000
+    assert config["num_envs"] == 4 and config["max_grad_norm"] is None
     assert (out / "learning_curve.png").stat().st_size > 1000
     assert (out / "metrics.csv").read_text().startswith("run,iteration")
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _strict_json(out / "summary.json")
+    assert summary["iterations"] == 10
     assert len(summary["configs"]) == 1 and len(summary["configs"][0]["eval_per_seed"]) == 2
+    # the config file reproduces the run through the Python API
+    again = pgjax.train(**config)
+    first = [r["episode_return"] for r in rows if r["run"] == 0]
+    np.testing.assert_allclose(
+        np.where(np.isnan(again.metrics["episode_return"][0]), -1, again.metrics[
+            "episode_return"][0]), [-1 if v is None else v for v in first], rtol=1e-6)
     # a second run into the same folder is refused and the first run's files are kept
     before = (out / "metrics.jsonl").read_text()
     assert main(["train", "--env", "ShortCorridor-v0", "--out", str(out)]) == 2
@@ -52,32 +96,104 @@ def test_train_writes_metrics_config_and_curve(tmp_path: Path,
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["train", "--env", "NoSuchEnv-v0"], "unknown environment name 'NoSuchEnv-v0'"),
-        (["train", "--algo", "ppo2"], "unknown algorithm name 'ppo2'"),
-        (["train", "--set", "learning_rate=-1"], "learning_rate=-1.0 is outside"),
-        (["train", "--set", "num_envs=0"], "num_envs=0 must be at least 1"),
-        (["train", "--steps", "10"], "total_steps=10 is smaller than one rollout"),
-        (["train", "--set", "nonsense=1"], "unknown setting(s) ['nonsense']"),
-        (["train", "--set", "novalue"], "must have the form key=value"),
-        (["train", "--seeds", "0"], "--seeds=0 must be at least 1"),
-        (["train", "--sweep", "num_envs=4,8"], "cannot sweep 'num_envs'"),
-        (["train", "--sweep", "learning_rate="], "must have the form key=v1,v2"),
-        (["train", "--set", "num_minibatches=3"], "num_minibatches=3 does not divide"),
-        (["train", "--set", "gae_lambda=1.5"], "gae_lambda=1.5 is outside"),
-        (["train", "--set", "clip_eps=0"], "clip_eps=0.0 is outside"),
+        (["--env", "NoSuchEnv-v0"], "unknown environment name 'NoSuchEnv-v0'"),
+        (["--algo", "ppo2"], "unknown algorithm name 'ppo2'"),
+        (["--set", "learning_rate=-1"], "learning_rate=-1.0 is not allowed: the allowed range"),
+        (["--set", "learning_rate=abc"], "learning_rate='abc' is not allowed: a number"),
+        (["--set", "num_envs=0"], "num_envs=0 is not allowed: the allowed range is [1, inf)"),
+        (["--set", "num_envs=2.7"], "num_envs=2.7 is not allowed: an integer"),
+        (["--set", "num_envs=four"], "num_envs='four' is not allowed: an integer"),
+        (["--set", "obs_clip=-1"], "obs_clip=-1.0 is not allowed: the allowed range is (0, inf)"),
+        (["--set", "total_updates=5"], "unknown setting(s) 'total_updates' for ppo"),
+        (["--set", "normalize_observations=maybe"],
+         "normalize_observations='maybe' is not allowed: true or false"),
+        (["--set", "nonsense=1"], "unknown setting(s) 'nonsense'"),
+        (["--set", "novalue"], "must have the form key=value"),
+        (["--seeds", "0"], "--seeds=0 must be at least 1"),
+        (["--sweep", "num_envs=4,8"], "cannot sweep 'num_envs'"),
+        (["--sweep", "learning_rate="], "must have the form key=v1,v2"),
+        (["--sweep", "gamma=0.9,1.5"], "gamma=1.5 is not allowed"),
+        (["--set", "num_minibatches=3"], "num_minibatches=3 does not divide"),
+        (["--set", "gae_lambda=1.5"], "gae_lambda=1.5 is not allowed"),
+        (["--set", "clip_eps=0"], "clip_eps=0.0 is not allowed"),
+        (["--env-set", "gravity=high"], "gravity"),
+        (["--import", "no_such_module_xyz"], "--import 'no_such_module_xyz' failed"),
     ],
 )
 def test_bad_input_fails_before_training(argv: list[str], message: str, tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+                                         capsys: pytest.CaptureFixture[str],
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # a default run folder would appear under runs/ here
     out = tmp_path / "never"
-    assert main([*argv, "--out", str(out)]) == 2
-    assert message in capsys.readouterr().err
-    assert not out.exists()
+    assert main(["train", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and "``" not in err
+    assert not out.exists() and not (tmp_path / "runs").exists()
 
 
-def test_parse_settings_types() -> None:
-    s = parse_settings(["a=1", "b=0.5", "c=true", "d=32,32", "e=adam", "f=None"])
-    assert s == {"a": 1, "b": 0.5, "c": True, "d": (32, 32), "e": "adam", "f": None}
+def test_settings_are_parsed_by_their_declared_type() -> None:
+    algo = pgjax.get_algo("ppo")
+    s = parse_settings(["normalize_observations=no", "scale_rewards=1", "num_envs=8",
+                        "hidden_sizes=64", "target_kl=none", "learning_rate=3e-4",
+                        "total_steps=1e5", "activation=relu"], algo, "ppo")
+    assert s == {"normalize_observations": False, "scale_rewards": True, "num_envs": 8,
+                 "hidden_sizes": (64,), "target_kl": None, "learning_rate": 3e-4,
+                 "total_steps": 100_000, "activation": "relu"}
+    assert isinstance(s["num_envs"], int) and isinstance(s["total_steps"], int)
+    assert parse_settings(["hidden_sizes=32,16"], algo)["hidden_sizes"] == (32, 16)
+
+
+def test_cli_trains_an_environment_from_a_user_module(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    (tmp_path / "my_corridor_module.py").write_text(textwrap.dedent("""
+        import pgjax
+        from pgjax.envs.corridor import ShortCorridor
+
+        class MyCorridor(ShortCorridor):
+            name = "MyCorridor-v0"
+
+        pgjax.register("MyCorridor-v0", pgjax.env_factory(MyCorridor, max_steps=40))
+    """))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "mine"
+    code = main(["train", "--import", "my_corridor_module", "--env", "MyCorridor-v0",
+                 "--algo", "reinforce", "--steps", "2000", "--env-set", "max_steps=25",
+                 "--set", "num_envs=4", "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    config = _strict_json(out / "config.json")
+    assert config["env"] == "MyCorridor-v0" and config["env_options"] == {"max_steps": 25}
+    assert config["num_steps"] is None and _strict_json(out / "summary.json")[
+        "iterations"] == 20  # 2000 / (4 envs x 25 steps, the time limit)
+
+
+def test_run_folders_are_unique_and_json_is_valid(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    argv = ["train", "--env", "Bandit-v0", "--algo", "reinforce", "--quiet", "--set",
+            "eval_episodes=0", "--steps", "64"]
+    assert main(argv) == 0 and main(argv) == 0  # within the same second
+    folders = sorted((tmp_path / "runs").iterdir())
+    assert len(folders) == 2 and all("Bandit-v0-reinforce-seed0" in f.name for f in folders)
+    for folder in folders:
+        summary = _strict_json(folder / "summary.json")  # no bare NaN anywhere
+        assert summary["eval_mean_return"] is None and summary["eval_episodes"] == 0
+        _strict_json(folder / "config.json")
+
+
+def test_aliased_gridworld_headline_is_the_stochastic_evaluation(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "aliased"
+    assert main(["train", "--env", "AliasedGridworld-v0", "--algo", "reinforce", "--steps",
+                 "32000", "--set", "num_envs=32", "eval_episodes=20", "--out", str(out),
+                 "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "stochastic return" in printed and "greedy return" in printed
+    assert printed.index("stochastic return") < printed.index("greedy return")
+    summary = _strict_json(out / "summary.json")
+    assert summary["eval_mode"] == "stochastic" and "greedy_eval_mean_return" in summary
 
 
 def test_final_train_return_skips_iterations_without_finished_episodes() -> None:
@@ -87,7 +203,7 @@ def test_final_train_return_skips_iterations_without_finished_episodes() -> None
     curves = np.array([[10.0, nan, 30.0, nan, nan], [nan, nan, nan, nan, nan]])
     assert _recent_mean(curves, count=2) == 20.0  # run 2 finished no episode: left out
     assert _recent_mean(np.array([[1.0, 2.0, 3.0], [5.0, nan, 7.0]]), count=1) == 5.0
-    assert np.isnan(_recent_mean(np.full((2, 3), nan)))
+    assert _recent_mean(np.full((2, 3), nan)) is None
 
 
 def test_sweep_reports_each_config_and_the_best(tmp_path: Path,
@@ -99,7 +215,7 @@ def test_sweep_reports_each_config_and_the_best(tmp_path: Path,
     assert code == 0
     printed = capsys.readouterr().out
     assert "learning_rate=0.001" in printed and "<- best" in printed
-    summary = json.loads((out / "summary.json").read_text())
+    summary = _strict_json(out / "summary.json")
     assert [c["hparams"]["learning_rate"] for c in summary["configs"]] == pytest.approx(
         [1e-3, 3e-4])
     means = [c["eval_mean"] for c in summary["configs"]]

@@ -12,7 +12,8 @@ import pytest
 
 import pgjax
 from pgjax import exact
-from pgjax.algos import ReinforceConfig, ReinforceHParams, estimate_gradient, reinforce_policy
+from pgjax.algos import ReinforceConfig, ReinforceHParams, apply_settings, reinforce_policy
+from pgjax.estimators import GradientEstimate, estimate_gradient
 from pgjax.nets import make_linear_softmax
 from pgjax.reproductions import (
     ALIASED_OPTIMAL_LENGTH,
@@ -21,11 +22,11 @@ from pgjax.reproductions import (
     corridor_hparams,
     corridor_trainer,
 )
-from pgjax.train import TrainConfig, broadcast_hparams
+from pgjax.trainer import BatchedTrainer, broadcast_hparams, drive
 
 
 @cache
-def _corridor_gradients() -> dict[str, pgjax.algos.GradientEstimate]:
+def _corridor_gradients() -> dict[str, GradientEstimate]:
     env, params = pgjax.make("ShortCorridor-v0")
     policy = make_linear_softmax((1,), 2)
     theta = policy.init(jax.random.key(0), jnp.ones((1,)))
@@ -67,7 +68,8 @@ def test_corridor_reinforce_with_baseline_reaches_v_star() -> None:
 
 def test_aliased_gridworld_learns_stochastic_policy_in_grey_cells() -> None:
     trainer = aliased_trainer(600, 32)
-    out, _ = trainer.fit(jax.random.key(0), aliased_hparams(), num_seeds=4)
+    keys = jax.random.split(jax.random.key(0), 4)
+    out, _ = drive(BatchedTrainer(trainer, 4), keys, aliased_hparams())
     env = trainer.env
     model = env.model(trainer.env_params)
     policy = reinforce_policy(env.spec, ReinforceConfig(policy="linear"))
@@ -81,29 +83,19 @@ def test_aliased_gridworld_learns_stochastic_policy_in_grey_cells() -> None:
         assert ALIASED_OPTIMAL_LENGTH <= length < 4.5
 
 
-@cache
-def _cartpole_setup() -> tuple[pgjax.Trainer, ReinforceHParams]:
-    env, params = pgjax.make("CartPole-v1")
-    algo = pgjax.get_algo("reinforce_baseline")
-    learner = algo.make(env.spec, algo.config)
-    return pgjax.make_train(env, params, learner, algo.train), algo.hparams
-
-
 def test_reinforce_baseline_solves_cartpole() -> None:
-    trainer, hp = _cartpole_setup()
-    out, timing = trainer.fit(jax.random.key(0), hp)
+    out = pgjax.train("CartPole-v1", "reinforce_baseline")
     returns = np.asarray(out.eval_returns)
     assert returns.shape == (20,)
     assert returns.mean() >= 475, returns
-    assert timing["env_steps"] > 0 and np.isfinite(np.asarray(out.metrics["grad_norm"])).all()
+    assert out.timing["env_steps"] > 0 and np.isfinite(out.metrics["grad_norm"]).all()
 
 
 @cache
 def _small_cartpole() -> tuple[pgjax.Trainer, ReinforceHParams]:
-    env, params = pgjax.make("CartPole-v1")
-    learner = pgjax.make_reinforce(env.spec, ReinforceConfig(hidden_sizes=(16,)))
-    cfg = TrainConfig(num_envs=4, num_steps=200, total_steps=4 * 200 * 6, eval_episodes=4)
-    return pgjax.make_train(env, params, learner, cfg), ReinforceHParams()
+    return pgjax.make_trainer("CartPole-v1", "reinforce_baseline", hidden_sizes=(16,),
+                              learning_rate=1e-2, num_envs=4, num_steps=200,
+                              total_steps=4 * 200 * 6, eval_episodes=4)
 
 
 def test_vmap_over_seeds_equals_separate_runs() -> None:
@@ -121,20 +113,21 @@ def test_vmap_over_seeds_equals_separate_runs() -> None:
         np.testing.assert_allclose(batched.eval_returns[i], one.eval_returns, rtol=1e-5)
 
 
-def test_fit_in_chunks_equals_one_call() -> None:
+def test_driving_in_chunks_equals_one_call() -> None:
     trainer, hp = _small_cartpole()
     whole = jax.jit(trainer)(jax.random.key(3), hp)
-    chunked, _ = trainer.fit(jax.random.key(3), hp, num_chunks=3)
+    chunked, _ = drive(trainer, jax.random.key(3), hp, callback=lambda p: None, num_chunks=3)
     np.testing.assert_allclose(chunked.metrics["episode_return"], whole.metrics["episode_return"],
                                rtol=1e-5)
     np.testing.assert_allclose(chunked.eval_returns, whole.eval_returns, rtol=1e-5)
 
 
-def test_fit_with_one_seed_equals_vmapping_one_seed() -> None:
-    # fit(num_seeds=1) runs unbatched (faster) but must give what vmap over one key gives
+def test_batched_trainer_with_one_run_equals_vmapping_one_run() -> None:
+    # one run goes unbatched (faster) but must give what vmap over one key gives
     trainer, hp = _small_cartpole()
-    out, _ = trainer.fit(jax.random.key(5), hp, num_seeds=1, num_chunks=2)
     keys = jax.random.split(jax.random.key(5), 1)
+    out, _ = drive(BatchedTrainer(trainer, 1), keys, hp, callback=lambda p: None,
+                   num_chunks=2)
     ref = jax.jit(jax.vmap(trainer, in_axes=(0, None)))(keys, hp)
     assert out.eval_returns.shape == ref.eval_returns.shape == (1, 4)
     for name in ("episode_return", "policy_loss", "env_steps"):
@@ -142,7 +135,7 @@ def test_fit_with_one_seed_equals_vmapping_one_seed() -> None:
         np.testing.assert_allclose(out.metrics[name], ref.metrics[name], rtol=2e-4, atol=1e-4)
     np.testing.assert_allclose(out.eval_returns, ref.eval_returns, rtol=1e-5)
     stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], hp)  # one config on axis 0
-    out2, _ = trainer.fit(jax.random.key(5), stacked, num_seeds=1, hparams_axis=0)
+    out2, _ = drive(BatchedTrainer(trainer, 1, hparams_axis=0), keys, stacked)
     np.testing.assert_allclose(out2.eval_returns, out.eval_returns)
 
 
@@ -160,68 +153,53 @@ def test_second_call_of_jitted_train_does_not_retrace() -> None:
     assert len(traces) == 1
 
 
-def test_progress_is_reported_between_chunks() -> None:
+def test_progress_is_reported_before_compiling_and_between_chunks() -> None:
     trainer, hp = _small_cartpole()
     seen = []
-    trainer.fit(jax.random.key(0), hp, num_seeds=2, callback=seen.append, num_chunks=3)
-    assert [p.iteration for p in seen] == [2, 4, 6]
-    assert all(p.num_iterations == 6 and p.steps_per_s > 0 for p in seen)
-    assert seen[-1].eta_s == 0.0 and seen[0].env_steps > 0
+    keys = jax.random.split(jax.random.key(0), 2)
+    drive(BatchedTrainer(trainer, 2), keys, hp, callback=seen.append, num_chunks=3)
+    assert [p.phase for p in seen] == ["compile", "train", "train", "train"]
+    train = seen[1:]
+    assert [p.iteration for p in train] == [2, 4, 6]
+    assert all(p.num_iterations == 6 and p.steps_per_s > 0 for p in train)
+    assert train[-1].eta_s == 0.0 and train[0].env_steps > 0 and train[0].compile_s > 0
 
 
 # -- bad input: clear errors before anything is traced or compiled ----------------------
 
 
-class _Tracked:
-    """Counts traces of a learner's init, to show that nothing was compiled."""
-
-    def __init__(self) -> None:
-        env, self.params = pgjax.make("CartPole-v1")
-        self.env = env
-        self.count = 0
-        base = pgjax.make_reinforce(env.spec, ReinforceConfig(hidden_sizes=(8,)))
-
-        def init(key, hparams):
-            self.count += 1
-            return base.init(key, hparams)
-
-        self.learner = base._replace(init=init)
-
-
-def test_negative_learning_rate_fails_before_compiling() -> None:
-    t = _Tracked()
-    trainer = pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=2,
-                                                                      total_steps=2000))
-    with pytest.raises(ValueError, match=r"learning_rate=-0.1 is outside the allowed range \(0"):
-        trainer.fit(jax.random.key(0), ReinforceHParams(learning_rate=-0.1))
+def test_bad_hyperparameters_cannot_be_built() -> None:
+    with pytest.raises(ValueError, match=r"learning_rate=-0.1 is not allowed: the allowed "
+                                         r"range is \(0, inf\)"):
+        ReinforceHParams(learning_rate=-0.1)
     with pytest.raises(ValueError, match=r"gamma=1.5"):
-        trainer.fit(jax.random.key(0), ReinforceHParams(gamma=1.5))
-    assert t.count == 0
+        ReinforceHParams().replace(gamma=1.5)
+    with pytest.raises(ValueError, match=r"learning_rate=\[0.1, -1.0\] is not allowed"):
+        ReinforceHParams(learning_rate=jnp.array([0.1, -1.0]))  # sweep values too
 
 
-def test_zero_envs_and_too_small_budget_fail() -> None:
-    t = _Tracked()
-    with pytest.raises(ValueError, match="num_envs=0 must be at least 1"):
-        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=0))
-    with pytest.raises(ValueError, match=r"total_steps=100 is smaller than one rollout.*4 x 500"):
-        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_envs=4, total_steps=100))
+def test_zero_envs_and_bad_loop_settings_fail() -> None:
+    with pytest.raises(ValueError, match=r"num_envs=0 is not allowed: the allowed range is "
+                                         r"\[1, inf\)"):
+        pgjax.make_trainer("CartPole-v1", "reinforce", num_envs=0)
     with pytest.raises(ValueError, match="num_steps=0"):
-        pgjax.make_train(t.env, t.params, t.learner, TrainConfig(num_steps=0))
-    assert t.count == 0
+        pgjax.make_trainer("CartPole-v1", "reinforce", num_steps=0)
+    # a budget smaller than one rollout rounds up to one whole rollout
+    trainer, _ = pgjax.make_trainer("CartPole-v1", "reinforce", num_envs=4, total_steps=100)
+    assert trainer.num_iterations == 1 and trainer.steps_per_iteration == 4 * 500
 
 
 def test_unknown_names_and_settings_fail() -> None:
     with pytest.raises(ValueError, match="unknown algorithm name 'reinforce_basline'.*Did you"):
         pgjax.get_algo("reinforce_basline")
-    with pytest.raises(ValueError, match="estimator='bogus' is not allowed"):
-        pgjax.make_reinforce(pgjax.make("CartPole-v1")[0].spec,
-                             ReinforceConfig(estimator="bogus"))
-    with pytest.raises(ValueError, match="optimizer='adamm' is not an optax optimiser"):
-        ReinforceConfig(optimizer="adamm").validate()
+    with pytest.raises(ValueError, match="estimator='bogus' is not allowed: one of 'return'"):
+        ReinforceConfig(estimator="bogus")
+    with pytest.raises(ValueError, match="optimizer='adamm' is not allowed: one of 'adam'"):
+        ReinforceConfig(optimizer="adamm")
     algo = pgjax.get_algo("reinforce")
-    with pytest.raises(ValueError, match=r"unknown setting\(s\) \['lr'\]"):
-        pgjax.apply_settings(algo, {"lr": 1.0})
-    cfg, hp, loop = pgjax.apply_settings(algo, {"learning_rate": 0.5, "num_envs": 3,
-                                                "hidden_sizes": (4,)})
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) 'lr' for reinforce"):
+        apply_settings(algo, {"lr": 1.0}, "reinforce")
+    cfg, hp, loop = apply_settings(algo, {"learning_rate": 0.5, "num_envs": 3,
+                                          "hidden_sizes": [4]})
     assert hp.learning_rate == 0.5 and loop.num_envs == 3 and cfg.hidden_sizes == (4,)
     assert dataclasses.replace(cfg) == cfg

@@ -68,7 +68,7 @@ def test_episode_return_broadcasts_each_episodes_total() -> None:
 
 def test_reinforce_weights_bootstrap_only_truncated_episodes() -> None:
     """Two one-episode environments of 3 steps: one terminated, one cut by the time limit."""
-    from pgjax.algos import step_weights
+    from pgjax.estimators import step_weights
     from pgjax.types import EpisodeInfo, Transition
 
     t, b = 3, 2

@@ -8,26 +8,25 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from pgjax.algos.common import linear_decay, make_optimizer, sgd_epochs
 from pgjax.algos.online_ac import OnlineACConfig, OnlineACHParams, make_online_actor_critic
 from pgjax.algos.ppo import (
     ActorCriticConfig,
     ActorCriticHParams,
     ActorCriticState,
+    actor_critic_loss,
     clipped_surrogate,
-    explained_variance,
     make_actor_critic,
-    normalize_advantages,
 )
 from pgjax.algos.reinforce import (
-    GradientEstimate,
+    Baseline,
     ReinforceConfig,
     ReinforceHParams,
     ReinforceState,
-    estimate_gradient,
+    baseline_step,
+    make_baseline,
     make_reinforce,
     reinforce_policy,
-    step_weights,
-    surrogate,
 )
 from pgjax.algos.trpo import (
     TRPOConfig,
@@ -37,27 +36,59 @@ from pgjax.algos.trpo import (
     make_trpo,
 )
 from pgjax.envs.core import EnvSpec
-from pgjax.train import TrainConfig, rollout_length
-from pgjax.types import Learner
+from pgjax.settings import SettingInfo, settings_of
+from pgjax.trainer import TrainConfig
+from pgjax.types import Learner, RunShape
+
+ROLLOUT_MODES = ("episodes", "stream")
 
 
 @dataclass(frozen=True)
 class AlgoSpec:
-    """A registered algorithm: its factory and default static/numeric settings.
+    """A registered algorithm: its factory and default static and numeric settings.
 
     Attributes:
-        make: ``make(spec, config) -> Learner``.
-        config: default static config of the learner.
-        hparams: default numeric hyperparameters.
+        make: ``make(env_spec, config, shape: RunShape) -> Learner``; the trainer calls it
+            with the run's shape.
+        config: default static config of the learner (a frozen dataclass).
+        hparams: default numeric hyperparameters (a pytree dataclass).
         train: default loop settings.
         description: one line for ``pgjax algos``.
+        rollout_mode: ``"episodes"`` (whole episodes from fresh resets, the rollout length
+            defaults to the time limit) or ``"stream"`` (continuing environments, 128 steps
+            by default); it must match the learner's.
     """
 
-    make: Callable[[EnvSpec, Any], Learner]
+    make: Callable[[EnvSpec, Any, RunShape], Learner]
     config: Any
     hparams: Any
     train: TrainConfig = field(default_factory=TrainConfig)
     description: str = ""
+    rollout_mode: str = "stream"
+
+    def __post_init__(self) -> None:
+        if self.rollout_mode not in ROLLOUT_MODES:
+            raise ValueError(f"rollout_mode={self.rollout_mode!r} is not allowed: one of "
+                             f"{list(ROLLOUT_MODES)}")
+        seen: dict[str, str] = {}
+        for obj in (self.config, self.hparams, self.train):
+            for name in _field_names(obj):
+                if name in seen:
+                    raise ValueError(f"setting {name!r} is declared by both {seen[name]} "
+                                     f"and {type(obj).__name__}; names must be unique")
+                seen[name] = type(obj).__name__
+
+    def settings(self) -> dict[str, SettingInfo]:
+        """Every declared setting of the algorithm (learner, hyperparameters, loop)."""
+        out: dict[str, SettingInfo] = {}
+        for obj in (self.config, self.hparams, self.train):
+            if dataclasses.is_dataclass(obj):
+                out.update({i.name: i for i in settings_of(type(obj))})
+        return out
+
+
+def _field_names(obj: Any) -> list[str]:
+    return [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
 
 
 _ALGOS: dict[str, AlgoSpec] = {}
@@ -65,13 +96,24 @@ _ALGOS: dict[str, AlgoSpec] = {}
 
 def register_algo(name: str, spec: AlgoSpec) -> None:
     """Register (or replace) an algorithm under ``name``."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"register_algo: name={name!r} must be a non-empty string")
+    if not isinstance(spec, AlgoSpec):
+        raise ValueError(f"register_algo: spec must be an AlgoSpec, got {type(spec).__name__}")
     _ALGOS[name] = spec
+
+
+def close_matches(name: str, known: list[str]) -> list[str]:
+    """Names in ``known`` close to ``name``: the same name in another case, or very similar
+    spellings (``difflib`` ratio of at least 0.8)."""
+    same = [k for k in known if k.lower() == name.lower()]
+    return same or difflib.get_close_matches(name, known, n=2, cutoff=0.8)
 
 
 def get_algo(name: str) -> AlgoSpec:
     """The ``AlgoSpec`` of a registered name; ``ValueError`` listing the names otherwise."""
     if name not in _ALGOS:
-        close = difflib.get_close_matches(name, list(_ALGOS), n=1)
+        close = close_matches(name, list(_ALGOS))
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise ValueError(
             f"unknown algorithm name {name!r}; registered: {', '.join(sorted(_ALGOS))}.{hint}"
@@ -84,45 +126,91 @@ def registered_algos() -> dict[str, str]:
     return {name: spec.description for name, spec in sorted(_ALGOS.items())}
 
 
-def build_learner(spec: AlgoSpec, env_spec: EnvSpec, config: Any, train: TrainConfig
-                  ) -> Learner:
-    """Build an algorithm's learner, filling the settings it takes from the loop config.
+# Defaults that depend on the environment: applied to any algorithm that declares the
+# setting, before the user's settings. CartPole-v1 uses each algorithm's own defaults.
+ENV_DEFAULTS: dict[str, dict[str, Any]] = {
+    "ShortCorridor-v0": {"gamma": 1.0, "policy": "linear", "baseline_net": "linear",
+                         "num_envs": 16, "num_steps": 200, "total_steps": 200_000},
+    "AliasedGridworld-v0": {"gamma": 1.0, "policy": "linear", "baseline_net": "linear",
+                            "eval_deterministic": False, "eval_episodes": 100,
+                            "total_steps": 500_000},
+    "Gridworld-v0": {"policy": "linear", "baseline_net": "linear", "total_steps": 200_000},
+    "Bandit-v0": {"policy": "linear", "num_envs": 16, "num_steps": 1,
+                  "total_steps": 16_000, "learning_rate": 0.1, "eval_episodes": 100},
+    "TenArmedTestbed-v0": {"policy": "linear", "num_envs": 16, "num_steps": 1,
+                           "total_steps": 16_000, "learning_rate": 0.1,
+                           "eval_episodes": 100},
+    "RockPaperScissors-v0": {"policy": "linear", "num_envs": 16, "num_steps": 1,
+                             "total_steps": 16_000, "learning_rate": 0.1,
+                             "eval_deterministic": False, "eval_episodes": 100},
+    **{f"Probe{i}-v0": {"num_envs": 8, "num_steps": 8, "total_steps": 20_000,
+                        "eval_episodes": 10} for i in range(1, 6)},
+}
 
-    The streaming learners keep one trace or return per environment, so ``num_envs`` is
-    copied from ``train``; PPO and A2C also get ``total_updates`` for learning-rate
-    annealing (over the rollout length the trainer will use, ``rollout_length``).
-    """
-    num_steps = rollout_length(train, episode_mode=False)
-    updates = int(train.total_steps) // max(1, int(train.num_envs) * num_steps)
-    if isinstance(config, ActorCriticConfig):
-        config = dataclasses.replace(config, num_envs=int(train.num_envs), total_updates=updates)
-    elif isinstance(config, OnlineACConfig):
-        config = dataclasses.replace(config, num_envs=int(train.num_envs))
-    return spec.make(env_spec, config)
+
+def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
+    """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``."""
+    table = ENV_DEFAULTS.get(env_name or "", {})
+    known = algo.settings()
+    out = {k: v for k, v in table.items() if k in known}
+    if "num_steps" in out and algo.rollout_mode == "stream" and "num_minibatches" in known:
+        # keep the minibatches dividing the smaller batch
+        batch = int(out.get("num_envs", algo.train.num_envs)) * int(out["num_steps"])
+        mb = int(algo.config.num_minibatches)
+        if batch % mb:
+            out["num_minibatches"] = 1
+    return out
 
 
-def apply_settings(
-    spec: AlgoSpec, settings: dict[str, Any]
-) -> tuple[Any, Any, TrainConfig]:
+def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueError:
+    """The error for settings ``algo`` does not declare, with close matches."""
+    allowed = sorted(algo.settings())
+    parts = []
+    for name in names:
+        close = close_matches(name, allowed)
+        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return ValueError(f"unknown setting(s) {', '.join(parts)} for {algo_name}; allowed: "
+                      f"{', '.join(allowed)}")
+
+
+def apply_settings(algo: AlgoSpec, settings: dict[str, Any], algo_name: str = "this algorithm"
+                   ) -> tuple[Any, Any, TrainConfig]:
     """Override fields of the learner config, hyperparameters and loop config by name.
 
+    Each value is checked against its declared type and range (the classes check
+    themselves when built).
+
     Raises:
-        ValueError: for a name that is in none of them.
+        ValueError: for a name that none of them declares, or a value not allowed.
     """
-    targets = [spec.config, spec.hparams, spec.train]
-    names = [{f.name for f in dataclasses.fields(t)} for t in targets]
-    unknown = sorted(k for k in settings if not any(k in n for n in names))
+    known = algo.settings()
+    unknown = [k for k in settings if k not in known]
     if unknown:
-        allowed = sorted(set().union(*names))
-        raise ValueError(f"unknown setting(s) {unknown}; allowed: {', '.join(allowed)}")
+        raise unknown_settings(algo_name, algo, unknown)
     out = []
-    for target, fields in zip(targets, names, strict=True):
+    for target in (algo.config, algo.hparams, algo.train):
+        fields = set(_field_names(target))
         own = {k: v for k, v in settings.items() if k in fields}
         out.append(dataclasses.replace(target, **own) if own else target)
     return out[0], out[1], out[2]
 
 
+def used_settings(config: Any, hparams: Any, train: TrainConfig) -> dict[str, Any]:
+    """Every declared setting's value, as plain Python values (JSON-ready except inf)."""
+    out: dict[str, Any] = {}
+    for obj in (config, hparams, train):
+        for info in settings_of(type(obj)):
+            value = getattr(obj, info.name)
+            if hasattr(value, "tolist"):
+                value = value.tolist()
+            if isinstance(value, tuple):
+                value = list(value)
+            out[info.name] = value
+    return out
+
+
 _CARTPOLE_TRAIN = TrainConfig(num_envs=16, total_steps=16 * 500 * 150)
+_EPISODES = "episodes"
 register_algo(
     "reinforce",
     AlgoSpec(
@@ -131,6 +219,7 @@ register_algo(
         ReinforceHParams(learning_rate=5e-3),
         _CARTPOLE_TRAIN,
         "REINFORCE: every step weighted by the whole return R(tau).",
+        _EPISODES,
     ),
 )
 register_algo(
@@ -141,6 +230,7 @@ register_algo(
         ReinforceHParams(learning_rate=5e-3),
         _CARTPOLE_TRAIN,
         "REINFORCE with reward-to-go weights G_t.",
+        _EPISODES,
     ),
 )
 register_algo(
@@ -151,6 +241,7 @@ register_algo(
         ReinforceHParams(learning_rate=5e-3, baseline_learning_rate=1e-2),
         _CARTPOLE_TRAIN,
         "REINFORCE with reward-to-go and a learned baseline b(s) (vanilla policy gradient).",
+        _EPISODES,
     ),
 )
 
@@ -209,34 +300,37 @@ register_algo(
 )
 
 __all__ = [
-    "OnlineACConfig",
-    "OnlineACHParams",
-    "make_online_actor_critic",
-    "TRPOConfig",
-    "TRPOHParams",
-    "conjugate_gradient",
-    "fisher_vector_product",
-    "make_trpo",
+    "ENV_DEFAULTS",
     "ActorCriticConfig",
     "ActorCriticHParams",
     "ActorCriticState",
     "AlgoSpec",
-    "build_learner",
-    "clipped_surrogate",
-    "explained_variance",
-    "make_actor_critic",
-    "normalize_advantages",
-    "GradientEstimate",
+    "Baseline",
+    "OnlineACConfig",
+    "OnlineACHParams",
     "ReinforceConfig",
     "ReinforceHParams",
     "ReinforceState",
+    "TRPOConfig",
+    "TRPOHParams",
+    "actor_critic_loss",
     "apply_settings",
-    "estimate_gradient",
+    "baseline_step",
+    "clipped_surrogate",
+    "conjugate_gradient",
+    "env_defaults",
+    "fisher_vector_product",
     "get_algo",
+    "linear_decay",
+    "make_actor_critic",
+    "make_baseline",
+    "make_online_actor_critic",
+    "make_optimizer",
     "make_reinforce",
+    "make_trpo",
     "register_algo",
     "registered_algos",
     "reinforce_policy",
-    "step_weights",
-    "surrogate",
+    "sgd_epochs",
+    "used_settings",
 ]

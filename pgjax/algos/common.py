@@ -1,61 +1,124 @@
-"""Pieces shared by learners: optimisers, validation helpers, masked means."""
+"""Pieces shared by learners: optimisers and the minibatch epochs of SGD."""
 
 from __future__ import annotations
 
-import dataclasses
+from collections.abc import Callable
 from typing import Any
 
-import numpy as np
+import jax
+import jax.numpy as jnp
 import optax
 
-from pgjax.types import Array
+from pgjax.ops import global_norm, permutations
+from pgjax.types import Array, Metrics, PRNGKey, RunShape
+
+OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adagrad", "lamb", "lion", "radam", "nadam")
 
 
 def make_optimizer(
-    name: str, learning_rate: float | Array, max_grad_norm: float | Array
+    name: str, learning_rate: float | Array, max_grad_norm: float | Array | None = None
 ) -> optax.GradientTransformation:
-    """``optax.<name>(learning_rate)`` after global-norm gradient clipping.
+    """``optax.<name>(learning_rate)``, after global-norm gradient clipping if
+    ``max_grad_norm`` is set (``None``: no clipping).
 
     The learning rate may be a traced value, so hyperparameters can be vmapped.
     """
-    return optax.chain(
-        optax.clip_by_global_norm(max_grad_norm), getattr(optax, name)(learning_rate)
-    )
+    opt = getattr(optax, name)(learning_rate)
+    if max_grad_norm is None:
+        return opt  # type: ignore[no-any-return]
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), opt)
 
 
-def check_optimizer(setting: str, name: str) -> None:
-    """Raise ``ValueError`` unless ``name`` is an optax optimiser taking a learning rate."""
-    fn = getattr(optax, name, None) if isinstance(name, str) else None
-    known = ("adam", "adamw", "sgd", "rmsprop", "adagrad", "lamb", "lion", "radam", "nadam")
-    if fn is None or not callable(fn) or name.startswith("_"):
-        raise ValueError(f"{setting}={name!r} is not an optax optimiser; for example {known}")
+def linear_decay(update: Array, num_updates: int) -> Array:
+    """The learning-rate factor of linear annealing: 1 at the first of ``num_updates``
+    updates, 0 at the last, never below 0 (``[ ]`` float32)."""
+    if num_updates <= 1:
+        return jnp.ones((), jnp.float32)
+    # the remaining count is an exact integer, so the last update's factor is exactly 0
+    remaining = jnp.maximum(num_updates - 1 - update, 0).astype(jnp.float32)
+    return jnp.minimum(remaining / float(num_updates - 1), 1.0)
 
 
-def check_choice(setting: str, value: Any, allowed: tuple[Any, ...]) -> None:
-    """Raise ``ValueError`` unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
-        raise ValueError(f"{setting}={value!r} is not allowed; choose one of {list(allowed)}")
+LossFn = Callable[[Any, Any], tuple[Array, Metrics]]
 
 
-def check_hparams(hparams: Any, rules: dict[str, tuple[float, float, bool, bool]]) -> None:
-    """Check concrete hyperparameters (scalars or arrays of sweep values) against ranges.
+def sgd_epochs(
+    loss_fn: LossFn,
+    params: Any,
+    opt_state: Any,
+    optimizer: optax.GradientTransformation,
+    data: Any,
+    key: PRNGKey,
+    num_epochs: int,
+    num_minibatches: int,
+    stop_fn: Callable[[Metrics], Array] | None = None,
+) -> tuple[Any, Any, Metrics]:
+    """Epochs of shuffled minibatch gradient steps on ``loss_fn``.
 
-    ``rules[name] = (low, high, low_inclusive, high_inclusive)``. Traced values are skipped.
+    Each epoch draws a permutation of the ``N`` samples (``pgjax.ops.permutations``, one
+    per epoch from ``key``), cuts it into ``num_minibatches`` minibatches and takes one
+    optimiser step per minibatch, in order.
+
+    Args:
+        loss_fn: ``loss_fn(params, minibatch) -> (loss, metrics)``; ``minibatch`` has the
+            structure of ``data`` with leading ``[N / num_minibatches]``.
+        params, opt_state: parameters (any pytree, for example one raveled vector) and
+            the optimiser state.
+        optimizer: the optax transformation.
+        data: a pytree of arrays with leading ``[N]``.
+        key: PRNG key of the shuffles.
+        num_epochs, num_minibatches: static; ``num_minibatches`` must divide ``N``.
+        stop_fn: optional ``stop_fn(epoch_metrics) -> bool``; once true after an epoch,
+            the later epochs leave the parameters unchanged (target-KL early stop).
+
+    Returns:
+        ``(params, opt_state, metrics)``: the metrics of ``loss_fn`` plus ``loss`` and
+        ``grad_norm``, averaged over the minibatches of the epochs that ran, and
+        ``epochs_run``.
     """
-    for field in dataclasses.fields(hparams):
-        if field.name not in rules:
-            continue
-        value = getattr(hparams, field.name)
-        try:
-            arr = np.asarray(value, dtype=np.float64)
-        except Exception:  # a tracer: checked before tracing, by the caller
-            continue
-        low, high, low_inc, high_inc = rules[field.name]
-        ok_low = np.all(arr >= low) if low_inc else np.all(arr > low)
-        ok_high = np.all(arr <= high) if high_inc else np.all(arr < high)
-        if not (ok_low and ok_high) or np.any(np.isnan(arr)):
-            lo = "[" if low_inc else "("
-            hi = "]" if high_inc else ")"
-            raise ValueError(
-                f"{field.name}={arr.tolist()!r} is outside the allowed range {lo}{low}, {high}{hi}"
-            )
+    n = jax.tree.leaves(data)[0].shape[0]
+    if n % num_minibatches:
+        raise ValueError(f"num_minibatches={num_minibatches} does not divide the {n} samples")
+
+    def minibatch_step(carry: tuple[Any, Any, Array], mb: Any
+                       ) -> tuple[tuple[Any, Any, Array], Metrics]:
+        p, s, active = carry
+        (loss, info), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
+        updates, new_s = optimizer.update(grads, s, p)
+        new_p = optax.apply_updates(p, updates)
+        if stop_fn is None:  # every epoch runs: no need to mask the update
+            p, s = new_p, new_s
+        else:
+            p, s = jax.tree.map(lambda a, b: jnp.where(active, a, b), (new_p, new_s), (p, s))
+        info = dict(info, loss=loss, grad_norm=global_norm(grads))
+        return (p, s, active), info
+
+    def epoch(carry: tuple[Any, Any, Array], perm: Array
+              ) -> tuple[tuple[Any, Any, Array], Metrics]:
+        p, s, active = carry
+        mbs = jax.tree.map(lambda x: x[perm].reshape((num_minibatches, -1) + x.shape[1:]),
+                           data)
+        (p, s, _), info = jax.lax.scan(minibatch_step, (p, s, active), mbs)
+        info = jax.tree.map(jnp.mean, info)
+        info["epochs_run"] = active.astype(jnp.float32)
+        if stop_fn is not None:
+            active = active & ~stop_fn(info)
+        return (p, s, active), info
+
+    (params, opt_state, _), infos = jax.lax.scan(
+        epoch, (params, opt_state, jnp.asarray(True)), permutations(key, num_epochs, n)
+    )
+    ran = infos.pop("epochs_run")
+    metrics = jax.tree.map(lambda x: jnp.sum(x * ran) / jnp.maximum(jnp.sum(ran), 1.0), infos)
+    metrics["epochs_run"] = jnp.sum(ran)
+    return params, opt_state, metrics
+
+
+def check_minibatches(num_minibatches: int, shape: RunShape, setting_name: str) -> None:
+    """Raise ``ValueError`` unless ``num_minibatches`` divides the run's batch."""
+    batch = shape.num_envs * shape.num_steps
+    if batch % int(num_minibatches):
+        raise ValueError(
+            f"{setting_name}={num_minibatches} does not divide the batch of num_envs x "
+            f"num_steps = {shape.num_envs} x {shape.num_steps} = {batch}; choose a divisor"
+        )

@@ -23,70 +23,44 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from pgjax.algos.common import check_choice, check_hparams, check_optimizer, make_optimizer
+from pgjax.algos.common import OPTIMIZERS, make_optimizer
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import make_policy, make_value
-from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
+from pgjax.nets import ACTIVATIONS, make_policy, make_value
+from pgjax.settings import check_fields, setting
+from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 
 @dataclass(frozen=True)
 class OnlineACConfig:
-    """Static settings of the online actor-critic.
+    """Static settings of the online actor-critic (``pgjax algos actor_critic``)."""
 
-    Attributes:
-        policy, value: ``"linear"`` or ``"mlp"``.
-        hidden_sizes, activation: MLP settings.
-        optimizer: optax optimiser name (``"sgd"`` is the book's update).
-        discount_weights: keep the book's ``I = gamma^t`` factor on the actor.
-        num_envs: parallel environments (one trace per environment).
-    """
+    policy: str = setting("mlp", "policy network", choices=("linear", "mlp"))
+    value: str = setting("mlp", "value network", choices=("linear", "mlp"))
+    hidden_sizes: tuple[int, ...] = setting((64, 64), "MLP hidden layer sizes", low=1)
+    activation: str = setting("tanh", "MLP activation", choices=tuple(ACTIVATIONS))
+    optimizer: str = setting("sgd", "optax optimiser (sgd is the book's update)",
+                             choices=OPTIMIZERS)
+    discount_weights: bool = setting(True, "keep the book's I = gamma^t factor on the actor")
 
-    policy: str = "mlp"
-    value: str = "mlp"
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    optimizer: str = "sgd"
-    discount_weights: bool = True
-    num_envs: int = 1
-
-    def validate(self) -> None:
-        check_choice("policy", self.policy, ("linear", "mlp"))
-        check_choice("value", self.value, ("linear", "mlp"))
-        check_optimizer("optimizer", self.optimizer)
-        if int(self.num_envs) < 1:
-            raise ValueError(f"num_envs={self.num_envs!r} must be at least 1")
-
-    def check_rollout(self, num_envs: int, num_steps: int) -> None:
-        if num_steps != 1:
-            raise ValueError(f"num_steps={num_steps}: the online actor-critic updates every "
-                             "step; use num_steps=1")
-        if num_envs != self.num_envs:
-            raise ValueError(f"num_envs={self.num_envs} in the learner config but the rollout "
-                             f"has {num_envs}; build the learner with build_learner")
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @struct.dataclass
 class OnlineACHParams:
-    """Step sizes, discount and trace decays (all > 0 / in [0, 1])."""
+    """Step sizes, discount and trace decays (a pytree: vmap can sweep them)."""
 
-    learning_rate: float | Array = 1e-2
-    value_learning_rate: float | Array = 1e-2
-    gamma: float | Array = 0.99
-    lambda_policy: float | Array = 0.0
-    lambda_value: float | Array = 0.0
-    entropy_coef: float | Array = 0.0
+    learning_rate: float | Array = setting(1e-2, "policy step size", low=0.0, low_open=True)
+    value_learning_rate: float | Array = setting(1e-2, "value step size", low=0.0,
+                                                 low_open=True)
+    gamma: float | Array = setting(0.99, "discount", low=0.0, high=1.0)
+    lambda_policy: float | Array = setting(0.0, "policy trace decay", low=0.0, high=1.0)
+    lambda_value: float | Array = setting(0.0, "value trace decay", low=0.0, high=1.0)
+    entropy_coef: float | Array = setting(0.0, "entropy bonus weight", low=0.0)
 
-    def validate(self) -> None:
-        inf = float("inf")
-        check_hparams(self, {
-            "learning_rate": (0.0, inf, False, False),
-            "value_learning_rate": (0.0, inf, False, False),
-            "gamma": (0.0, 1.0, True, True),
-            "lambda_policy": (0.0, 1.0, True, True),
-            "lambda_value": (0.0, 1.0, True, True),
-            "entropy_coef": (0.0, inf, True, False),
-        })
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 class OnlineACState(NamedTuple):
@@ -99,32 +73,41 @@ class OnlineACState(NamedTuple):
     discount: Array
 
 
-def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig | None = None) -> Learner:
-    """Build the online one-step actor-critic (stream rollouts with ``num_steps=1``)."""
-    cfg = config or OnlineACConfig()
-    cfg.validate()
+def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig, shape: RunShape
+                             ) -> Learner:
+    """Build the online one-step actor-critic (stream rollouts with ``num_steps=1``).
+
+    The run's ``num_envs`` sets the number of traces (one per environment).
+
+    Raises:
+        ValueError: if the run's rollout is longer than one step.
+    """
+    cfg = config
+    if shape.num_steps != 1:
+        raise ValueError(f"num_steps={shape.num_steps} is not allowed: the online "
+                         "actor-critic updates every step; use num_steps=1")
+    num_envs = int(shape.num_envs)
     policy = make_policy(spec.observation_space, spec.action_space, cfg.policy,
                          cfg.hidden_sizes, cfg.activation)
     value = make_value(spec.observation_space, cfg.value, cfg.hidden_sizes, cfg.activation)
     dummy = spec.observation_space.dummy()
-    inf = float("inf")
 
     def txs(h: OnlineACHParams) -> tuple[optax.GradientTransformation,
                                          optax.GradientTransformation]:
-        return (make_optimizer(cfg.optimizer, h.learning_rate, inf),
-                make_optimizer(cfg.optimizer, h.value_learning_rate, inf))
+        return (make_optimizer(cfg.optimizer, h.learning_rate),
+                make_optimizer(cfg.optimizer, h.value_learning_rate))
 
     def zeros_per_env(tree: Any) -> Any:
-        return jax.tree.map(lambda x: jnp.zeros((cfg.num_envs,) + x.shape, x.dtype), tree)
+        return jax.tree.map(lambda x: jnp.zeros((num_envs,) + x.shape, x.dtype), tree)
 
     def init(key: PRNGKey, hparams: OnlineACHParams) -> OnlineACState:
         k_pi, k_v = jax.random.split(key)
         pp, vp = policy.init(k_pi, dummy), value.init(k_v, dummy)
         tx_pi, tx_v = txs(hparams)
         return OnlineACState(pp, vp, tx_pi.init(pp), tx_v.init(vp), zeros_per_env(pp),
-                             zeros_per_env(vp), jnp.ones((cfg.num_envs,)))
+                             zeros_per_env(vp), jnp.ones((num_envs,)))
 
-    def act(state: OnlineACState, obs: Any, key: PRNGKey, deterministic: bool = False
+    def act(key: PRNGKey, state: OnlineACState, obs: Any, deterministic: bool = False
             ) -> tuple[Array, Array]:
         return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
@@ -181,6 +164,5 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig | None = None
         return new, metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout,
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
-                   value=lambda s, o: value.apply(s.value_params, o))
+                   value=lambda s, o: value.apply(s.value_params, o), spec=spec)

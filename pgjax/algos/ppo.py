@@ -11,6 +11,7 @@ exporting), reward scaling by the running std of the discounted return, and clip
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -20,14 +21,24 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from pgjax.algos.common import check_choice, check_hparams, check_optimizer, make_optimizer
+from pgjax.algos.common import (
+    OPTIMIZERS,
+    check_minibatches,
+    linear_decay,
+    make_optimizer,
+    sgd_epochs,
+)
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import Network, make_policy, make_shared_actor_critic, make_value
+from pgjax.nets import ACTIVATIONS, Network, make_policy, make_shared_actor_critic, make_value
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
-from pgjax.ops import global_norm, permutations
-from pgjax.returns import gae, nstep_returns
-from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
+from pgjax.returns import (
+    batch_advantages_and_targets,
+    explained_variance,
+    normalize_advantages,
+)
+from pgjax.settings import check_fields, setting
+from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 OBJECTIVES = ("clip", "kl_penalty", "a2c")
 ADVANTAGES = ("gae", "nstep")
@@ -35,127 +46,69 @@ ADVANTAGES = ("gae", "nstep")
 
 @dataclass(frozen=True)
 class ActorCriticConfig:
-    """Static settings of PPO / A2C.
+    """Static settings of PPO / A2C (``pgjax algos ppo`` lists each with its meaning).
 
-    Attributes:
-        objective: ``"clip"`` (PPO clipped surrogate), ``"kl_penalty"`` (PPO with an
-            adaptive KL penalty) or ``"a2c"`` (plain advantage actor-critic).
-        num_epochs: passes over each batch (1 for A2C).
-        num_minibatches: minibatches per epoch; must divide ``num_envs * num_steps``.
-        advantage: ``"gae"`` or ``"nstep"``.
-        n_step: steps of the n-step return (``advantage="nstep"``).
-        hidden_sizes, activation: the networks (separate actor and critic MLPs).
-        optimizer: optax optimiser name (global-norm clipping is applied before it).
-        normalize_advantages: standardise advantages per minibatch.
-        clip_value: clip the value update around the old value (``value_clip_eps``).
-        anneal_lr: decay the learning rate linearly to 0 over ``total_updates``.
-        total_updates: number of updates of the run (set by ``build_learner``).
-        target_kl: stop the epochs of an update once the approximate KL exceeds 1.5x this
-            (``None`` disables).
-        normalize_observations: keep running observation statistics and normalise.
-        scale_rewards: divide rewards by the running std of the discounted return.
-        obs_clip, reward_clip: clipping after normalisation / scaling.
-        num_envs: environments per rollout (reward scaling keeps one return per env).
-        bootstrap_truncated: bootstrap truncated steps from ``V(final_obs)`` (the correct
-            choice); ``False`` treats a time limit as a terminal state, for comparison.
-        shared_network: one torso with policy and value heads instead of two networks.
+    The run's shape (environments, rollout length, number of updates) is not here: the
+    trainer passes it to ``make_actor_critic``.
     """
 
-    objective: str = "clip"
-    num_epochs: int = 4
-    num_minibatches: int = 4
-    advantage: str = "gae"
-    n_step: int = 5
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    optimizer: str = "adam"
-    normalize_advantages: bool = True
-    clip_value: bool = True
-    anneal_lr: bool = True
-    total_updates: int = 0
-    target_kl: float | None = None
-    normalize_observations: bool = False
-    scale_rewards: bool = False
-    obs_clip: float = 10.0
-    reward_clip: float = 10.0
-    num_envs: int = 1
-    bootstrap_truncated: bool = True
-    shared_network: bool = False
+    objective: str = setting("clip", "clip (PPO clipped surrogate), kl_penalty (adaptive "
+                             "KL penalty) or a2c (plain advantage actor-critic)",
+                             choices=OBJECTIVES)
+    num_epochs: int = setting(4, "passes over each batch", low=1)
+    num_minibatches: int = setting(4, "minibatches per epoch (must divide num_envs x "
+                                   "num_steps)", low=1)
+    advantage: str = setting("gae", "advantage estimator", choices=ADVANTAGES)
+    n_step: int = setting(5, "steps of the n-step return (advantage=nstep)", low=1)
+    hidden_sizes: tuple[int, ...] = setting((64, 64), "hidden layer sizes of the networks",
+                                            low=1)
+    activation: str = setting("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
+    optimizer: str = setting("adam", "optax optimiser (after global-norm clipping)",
+                             choices=OPTIMIZERS)
+    normalize_advantages: bool = setting(True, "standardise advantages per minibatch")
+    clip_value: bool = setting(True, "clip the value update around the old value")
+    anneal_lr: bool = setting(True, "decay the learning rate linearly to 0 at the last "
+                              "update of the run")
+    target_kl: float | None = setting(None, "stop an update's epochs once the approximate "
+                                      "KL exceeds 1.5x this (none: never)", low=0.0,
+                                      low_open=True)
+    normalize_observations: bool = setting(False, "normalise observations by running "
+                                           "statistics")
+    scale_rewards: bool = setting(False, "divide rewards by the running std of the "
+                                  "discounted return")
+    obs_clip: float = setting(10.0, "clip of normalised observations", low=0.0,
+                              low_open=True)
+    reward_clip: float = setting(10.0, "clip of scaled rewards", low=0.0, low_open=True)
+    bootstrap_truncated: bool = setting(True, "bootstrap truncated steps from "
+                                        "V(final_obs); false treats a time limit as a "
+                                        "terminal state, for comparison")
+    shared_network: bool = setting(False, "one torso with policy and value heads")
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first bad setting."""
-        check_choice("objective", self.objective, OBJECTIVES)
-        check_choice("advantage", self.advantage, ADVANTAGES)
-        check_optimizer("optimizer", self.optimizer)
-        for name in ("num_epochs", "num_minibatches", "n_step", "num_envs"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be at least 1")
-        if self.target_kl is not None and not float(self.target_kl) > 0:
-            raise ValueError(f"target_kl={self.target_kl!r} must be > 0 or None")
-        if any(int(h) < 1 for h in self.hidden_sizes):
-            raise ValueError(f"hidden_sizes={self.hidden_sizes!r} must be positive integers")
-
-    def check_rollout(self, num_envs: int, num_steps: int) -> None:
-        """Raise ``ValueError`` if the minibatches do not divide the batch."""
-        batch = num_envs * num_steps
-        if batch % int(self.num_minibatches):
-            raise ValueError(
-                f"num_minibatches={self.num_minibatches} does not divide the batch of "
-                f"num_envs x num_steps = {num_envs} x {num_steps} = {batch}; choose a divisor"
-            )
-        if self.scale_rewards and num_envs != self.num_envs:
-            raise ValueError(
-                f"num_envs={self.num_envs} in the learner config but the rollout has "
-                f"{num_envs} environments; build the learner with build_learner"
-            )
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @struct.dataclass
 class ActorCriticHParams:
-    """Numeric hyperparameters of PPO / A2C (a pytree: vmap can sweep them).
+    """Numeric hyperparameters of PPO / A2C (a pytree: ``jax.vmap`` can sweep them)."""
 
-    Attributes:
-        learning_rate: Adam step size (> 0).
-        gamma: discount in [0, 1].
-        gae_lambda: GAE trace parameter in [0, 1].
-        clip_eps: PPO ratio clip (> 0).
-        value_clip_eps: value clip around the old value (> 0), independent of ``clip_eps``.
-        entropy_coef: entropy bonus weight (>= 0).
-        value_coef: value loss weight (>= 0).
-        max_grad_norm: global-norm clip (> 0).
-        kl_target: target KL of the adaptive penalty (> 0).
-        kl_coef: initial KL penalty coefficient (>= 0).
-    """
+    learning_rate: float | Array = setting(2.5e-4, "optimiser step size", low=0.0,
+                                           low_open=True)
+    gamma: float | Array = setting(0.99, "discount", low=0.0, high=1.0)
+    gae_lambda: float | Array = setting(0.95, "GAE trace parameter", low=0.0, high=1.0)
+    clip_eps: float | Array = setting(0.2, "PPO ratio clip", low=0.0, low_open=True)
+    value_clip_eps: float | Array = setting(0.2, "value clip around the old value",
+                                            low=0.0, low_open=True)
+    entropy_coef: float | Array = setting(0.01, "entropy bonus weight", low=0.0)
+    value_coef: float | Array = setting(0.5, "value loss weight", low=0.0)
+    max_grad_norm: float | Array = setting(0.5, "global-norm gradient clip", low=0.0,
+                                           low_open=True)
+    kl_target: float | Array = setting(0.01, "target KL of the adaptive penalty", low=0.0,
+                                       low_open=True)
+    kl_coef: float | Array = setting(1.0, "initial KL penalty coefficient", low=0.0)
 
-    learning_rate: float | Array = 2.5e-4
-    gamma: float | Array = 0.99
-    gae_lambda: float | Array = 0.95
-    clip_eps: float | Array = 0.2
-    value_clip_eps: float | Array = 0.2
-    entropy_coef: float | Array = 0.01
-    value_coef: float | Array = 0.5
-    max_grad_norm: float | Array = 0.5
-    kl_target: float | Array = 0.01
-    kl_coef: float | Array = 1.0
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` for a value outside its range (concrete values only)."""
-        inf = float("inf")
-        check_hparams(
-            self,
-            {
-                "learning_rate": (0.0, inf, False, False),
-                "gamma": (0.0, 1.0, True, True),
-                "gae_lambda": (0.0, 1.0, True, True),
-                "clip_eps": (0.0, inf, False, False),
-                "value_clip_eps": (0.0, inf, False, False),
-                "entropy_coef": (0.0, inf, True, False),
-                "value_coef": (0.0, inf, True, False),
-                "max_grad_norm": (0.0, inf, False, True),
-                "kl_target": (0.0, inf, False, False),
-                "kl_coef": (0.0, inf, True, False),
-            },
-        )
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 class ActorCriticState(NamedTuple):
@@ -181,25 +134,77 @@ def clipped_surrogate(ratio: Array, advantage: Array, clip_eps: float | Array) -
                        * advantage)
 
 
-def normalize_advantages(advantage: Array) -> Array:
-    """Standardise advantages over the (mini)batch: zero mean, unit std."""
-    return (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+def actor_critic_loss(
+    params: Any,
+    minibatch: dict[str, Array],
+    hparams: ActorCriticHParams,
+    apply_fn: Callable[[Any, Array], tuple[Any, Array]],
+    objective: str = "clip",
+    normalize_adv: bool = True,
+    clip_value: bool = True,
+    kl_coef: float | Array = 0.0,
+) -> tuple[Array, Metrics]:
+    """The PPO / A2C loss on one minibatch (minimised).
 
-
-def explained_variance(prediction: Array, target: Array) -> Array:
-    """``1 - Var[target - prediction] / Var[target]`` (NaN when the target is constant)."""
-    var = jnp.var(target)
-    return jnp.where(var > 0, 1.0 - jnp.var(target - prediction) / var, jnp.nan)
-
-
-def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) -> Learner:
-    """Build PPO or A2C for an environment spec (streaming rollouts).
+    Args:
+        params: parameters passed to ``apply_fn``.
+        minibatch: ``obs[M, ...]``, ``action[M, ...]``, ``log_prob[M]`` (behaviour
+            policy), ``adv[M]``, ``target[M]`` (value targets) and ``value[M]`` (old values).
+        hparams: coefficients and clip sizes.
+        apply_fn: ``apply_fn(params, obs) -> (distribution, value[M])``.
+        objective: ``"clip"``, ``"kl_penalty"`` or ``"a2c"`` (``-log pi(a|s) A``).
+        normalize_adv: standardise the minibatch's advantages.
+        clip_value: clip the value prediction around the old value (not for A2C).
+        kl_coef: the adaptive KL penalty's coefficient (``"kl_penalty"``).
 
     Returns:
-        A ``Learner`` with ``rollout_mode="stream"`` and a ``check_rollout`` hook.
+        ``(loss, metrics)`` with policy and value loss, entropy, approximate KL and the
+        clip fraction.
     """
-    cfg = config or ActorCriticConfig()
-    cfg.validate()
+    dist, v = apply_fn(params, minibatch["obs"])
+    logp = dist.log_prob(minibatch["action"])
+    a = normalize_advantages(minibatch["adv"]) if normalize_adv else minibatch["adv"]
+    log_ratio = logp - minibatch["log_prob"]
+    ratio = jnp.exp(log_ratio)
+    approx_kl = jnp.mean((ratio - 1.0) - log_ratio)
+    if objective == "clip":
+        pg_loss = -jnp.mean(clipped_surrogate(ratio, a, hparams.clip_eps))
+    elif objective == "kl_penalty":
+        pg_loss = -jnp.mean(ratio * a) + kl_coef * approx_kl
+    else:
+        pg_loss = -jnp.mean(logp * a)
+    v_loss = (v - minibatch["target"]) ** 2
+    if clip_value and objective != "a2c":
+        old = minibatch["value"]
+        v_clip = old + jnp.clip(v - old, -hparams.value_clip_eps, hparams.value_clip_eps)
+        v_loss = jnp.maximum(v_loss, (v_clip - minibatch["target"]) ** 2)
+    v_loss = 0.5 * jnp.mean(v_loss)
+    entropy = jnp.mean(dist.entropy())
+    loss = pg_loss + hparams.value_coef * v_loss - hparams.entropy_coef * entropy
+    clip_frac = jnp.mean(jnp.abs(ratio - 1.0) > hparams.clip_eps)
+    return loss, {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy,
+                  "approx_kl": approx_kl, "clip_fraction": clip_frac}
+
+
+def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) -> Learner:
+    """Build PPO or A2C for an environment spec and a run shape (streaming rollouts).
+
+    Args:
+        spec: observation and action spaces.
+        config: static settings.
+        shape: the run's shape: reward scaling keeps one discounted return per
+            environment, the minibatches must divide ``num_envs * num_steps``, and the
+            learning rate anneals over ``num_iterations`` updates.
+
+    Returns:
+        A ``Learner`` with ``rollout_mode="stream"``.
+
+    Raises:
+        ValueError: for minibatches that do not divide the batch.
+    """
+    cfg = config
+    check_minibatches(cfg.num_minibatches, shape, "num_minibatches")
+    num_envs = int(shape.num_envs)
     dummy = spec.observation_space.dummy()
     if cfg.shared_network:
         shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
@@ -243,7 +248,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             opt_state=tx(hparams, jnp.ones(())).init(ravel_pytree(params)[0]),
             obs_stats=init_stats(obs_shape),
             return_stats=init_stats(()),
-            discounted_return=jnp.zeros((cfg.num_envs,)),
+            discounted_return=jnp.zeros((num_envs,)),
             kl_coef=jnp.asarray(hparams.kl_coef, jnp.float32),
             num_updates=jnp.zeros((), jnp.int32),
         )
@@ -254,7 +259,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
     def value_fn(state: ActorCriticState, obs: Any) -> Array:
         return value.apply(v_params(state.params), prepare(state, obs))
 
-    def act(state: ActorCriticState, obs: Any, key: PRNGKey, deterministic: bool = False
+    def act(key: PRNGKey, state: ActorCriticState, obs: Any, deterministic: bool = False
             ) -> tuple[Array, Array]:
         return sample_action(distribution(state, obs), key, deterministic)
 
@@ -274,7 +279,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
 
     def update(state: ActorCriticState, batch: Transition, key: PRNGKey,
                hparams: ActorCriticHParams) -> tuple[ActorCriticState, Metrics]:
-        num_steps, num_envs = batch.reward.shape
+        num_steps, num_envs_b = batch.reward.shape
         obs = prepare(state, batch.obs)
         final_obs = prepare(state, batch.final_obs)
         rewards, return_stats, disc_ret = batch.reward, state.return_stats, state.discounted_return
@@ -285,19 +290,10 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         terminated = batch.terminated
         if not cfg.bootstrap_truncated:
             terminated = terminated | batch.truncated
-        if cfg.advantage == "gae":
-            adv = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, 0, None, None), out_axes=1)(
-                rewards, values, terminated, batch.truncated, next_values,
-                next_values[-1], hparams.gamma, hparams.gae_lambda,
-            )
-            targets = adv + values
-        else:
-            targets = jax.vmap(
-                lambda r, te, tr, nv: nstep_returns(r, te, tr, nv, hparams.gamma, cfg.n_step),
-                in_axes=1, out_axes=1,
-            )(rewards, terminated, batch.truncated, next_values)
-            adv = targets - values
-        n = num_steps * num_envs
+        adv, targets = batch_advantages_and_targets(
+            rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
+            hparams.gae_lambda, cfg.advantage, cfg.n_step)
+        n = num_steps * num_envs_b
         flat = {
             "obs": obs.reshape((n,) + obs.shape[2:]),
             "action": batch.action.reshape((n,) + batch.action.shape[2:]),
@@ -306,77 +302,26 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
             "target": targets.reshape(n),
             "value": values.reshape(n),
         }
-        frac = jnp.asarray(1.0)
-        if cfg.anneal_lr and cfg.total_updates > 0:
-            frac = 1.0 - state.num_updates.astype(jnp.float32) / cfg.total_updates
-        optimizer = tx(hparams, frac)
+        frac = jnp.ones(())
+        if cfg.anneal_lr:
+            frac = linear_decay(state.num_updates, int(shape.num_iterations))
         kl_coef = state.kl_coef
-
         flat_params, unravel = ravel_pytree(state.params)
 
-        def loss_fn(flat: Array, mb: dict[str, Array]) -> tuple[Array, dict[str, Array]]:
-            dist, v = policy_and_value(unravel(flat), mb["obs"])
-            logp = dist.log_prob(mb["action"])
-            a = normalize_advantages(mb["adv"]) if cfg.normalize_advantages else mb["adv"]
-            log_ratio = logp - mb["log_prob"]
-            ratio = jnp.exp(log_ratio)
-            approx_kl = jnp.mean((ratio - 1.0) - log_ratio)
-            if cfg.objective == "clip":
-                pg_loss = -jnp.mean(clipped_surrogate(ratio, a, hparams.clip_eps))
-            elif cfg.objective == "kl_penalty":
-                pg_loss = -jnp.mean(ratio * a) + kl_coef * approx_kl
-            else:
-                pg_loss = -jnp.mean(logp * a)
-            v_loss = (v - mb["target"]) ** 2
-            if cfg.clip_value and cfg.objective != "a2c":
-                v_clip = mb["value"] + jnp.clip(v - mb["value"], -hparams.value_clip_eps,
-                                                hparams.value_clip_eps)
-                v_loss = jnp.maximum(v_loss, (v_clip - mb["target"]) ** 2)
-            v_loss = 0.5 * jnp.mean(v_loss)
-            entropy = jnp.mean(dist.entropy())
-            loss = pg_loss + hparams.value_coef * v_loss - hparams.entropy_coef * entropy
-            clip_frac = jnp.mean(jnp.abs(ratio - 1.0) > hparams.clip_eps)
-            return loss, {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy,
-                          "approx_kl": approx_kl, "clip_fraction": clip_frac}
+        def loss_fn(theta: Array, mb: dict[str, Array]) -> tuple[Array, Metrics]:
+            return actor_critic_loss(unravel(theta), mb, hparams, policy_and_value,
+                                     cfg.objective, cfg.normalize_advantages, cfg.clip_value,
+                                     kl_coef)
 
-        def minibatch_step(carry: tuple[Any, Any, Array], mb: dict[str, Array]
-                           ) -> tuple[tuple[Any, Any, Array], dict[str, Array]]:
-            params, opt_state, active = carry
-            (_, info), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb)
-            updates, new_opt = optimizer.update(grads, opt_state, params)
-            new_params = optax.apply_updates(params, updates)
-            if cfg.target_kl is None:  # every epoch runs: no need to mask the update
-                params, opt_state = new_params, new_opt
-            else:
-                params, opt_state = jax.tree.map(lambda a, b: jnp.where(active, a, b),
-                                                 (new_params, new_opt), (params, opt_state))
-            info["grad_norm"] = global_norm(grads)
-            return (params, opt_state, active), info
-
-        def epoch(carry: tuple[Any, Any, Array], perm: Array
-                  ) -> tuple[tuple[Any, Any, Array], dict[str, Array]]:
-            params, opt_state, active = carry
-            mbs = jax.tree.map(
-                lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), flat
-            )
-            (params, opt_state, _), info = jax.lax.scan(minibatch_step,
-                                                        (params, opt_state, active), mbs)
-            info = jax.tree.map(jnp.mean, info)
-            info["epochs"] = active.astype(jnp.float32)
-            if cfg.target_kl is not None:
-                active = active & (info["approx_kl"] <= 1.5 * cfg.target_kl)
-            return (params, opt_state, active), info
-
-        (flat_params, opt_state, _), infos = jax.lax.scan(
-            epoch, (flat_params, state.opt_state, jnp.asarray(True)),
-            permutations(key, cfg.num_epochs, n),
-        )
+        stop = None
+        if cfg.target_kl is not None:
+            limit = 1.5 * cfg.target_kl
+            stop = lambda info: info["approx_kl"] > limit  # noqa: E731
+        flat_params, opt_state, metrics = sgd_epochs(
+            loss_fn, flat_params, state.opt_state, tx(hparams, frac), flat, key,
+            cfg.num_epochs, cfg.num_minibatches, stop)
         params = unravel(flat_params)
-        ran = infos.pop("epochs")
-        metrics = jax.tree.map(
-            lambda x: jnp.sum(x * ran) / jnp.maximum(jnp.sum(ran), 1.0), infos
-        )
-        metrics["epochs_run"] = jnp.sum(ran)
+        metrics.pop("loss")
         metrics["explained_variance"] = explained_variance(values.reshape(n), targets.reshape(n))
         metrics["learning_rate"] = hparams.learning_rate * frac
         if cfg.objective == "kl_penalty":
@@ -393,4 +338,4 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig | None = None) ->
         return new, metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout, distribution=distribution, value=value_fn)
+                   distribution=distribution, value=value_fn, spec=spec)

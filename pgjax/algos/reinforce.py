@@ -5,19 +5,22 @@ Estimators (``ReinforceConfig.estimator``):
 * ``"return"``: each step weighted by the whole return ``R(tau)`` (Williams 1992).
 * ``"reward_to_go"``: each step weighted by ``G_t``.
 
-Baselines (``ReinforceConfig.baseline``): ``"none"``, ``"learned"`` (a linear or MLP
-``b(s)`` fitted to the weights by regression: the "vanilla policy gradient"), or
-``"average"`` (the running mean of the weights, as in the gradient bandit of Sutton &
-Barto section 2.8). With a learned baseline, a truncated episode bootstraps its returns
-from ``b(final_obs)``; a terminated one never does.
+Baselines (``ReinforceConfig.baseline``, one ``Baseline`` abstraction used by both update
+paths): ``"none"``, ``"learned"`` (a linear or MLP ``b(s)`` fitted to the weights by
+regression: the "vanilla policy gradient"), or ``"average"`` (the running mean of the
+weights, as in the gradient bandit of Sutton & Barto section 2.8). With a learned
+baseline, a truncated episode bootstraps its returns from ``b(final_obs)``; a terminated
+one never does.
 
 Updates are either one per batch of episodes (``per_step_updates=False``) with the
 unbiased estimator ``(1/N) sum_episodes sum_t w_t grad log pi(a_t | s_t)``, or, as in the
 book's pseudocode, one per time step inside each episode (``per_step_updates=True``).
+The Monte-Carlo gradient estimator on its own is ``pgjax.estimators.estimate_gradient``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -26,387 +29,258 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from pgjax.algos.common import (
-    check_choice,
-    check_hparams,
-    check_optimizer,
-    make_optimizer,
-)
+from pgjax.algos.common import OPTIMIZERS, make_optimizer
 from pgjax.distributions import sample_action
-from pgjax.envs.core import Environment, EnvSpec
-from pgjax.nets import Network, make_policy, make_value
+from pgjax.envs.core import EnvSpec
+from pgjax.envs.spaces import Box
+from pgjax.estimators import ESTIMATORS, step_weights
+from pgjax.nets import ACTIVATIONS, Network, make_policy, make_value
 from pgjax.ops import block_length, global_norm, masked_mean
-from pgjax.returns import episode_return, episode_start_index, reward_to_go
-from pgjax.rollout import reset_batch, rollout, training_env
-from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
+from pgjax.settings import check_fields, setting
+from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
-ESTIMATORS = ("return", "reward_to_go")
 BASELINES = ("none", "learned", "average")
 
 
 @dataclass(frozen=True)
 class ReinforceConfig:
-    """Static settings (shapes, branches) of the REINFORCE learner.
+    """Static settings (shapes, branches) of the REINFORCE learner (``pgjax algos
+    reinforce`` lists them)."""
 
-    Attributes:
-        estimator: ``"return"`` or ``"reward_to_go"``.
-        baseline: ``"none"``, ``"learned"`` or ``"average"``.
-        policy: ``"linear"`` (linear softmax / Gaussian) or ``"mlp"``.
-        baseline_net: ``"linear"`` or ``"mlp"`` for the learned baseline.
-        hidden_sizes: MLP hidden layer sizes.
-        activation: MLP activation.
-        optimizer: optax optimiser name for the policy (``"sgd"`` reproduces the book).
-        baseline_optimizer: optax optimiser name for the baseline.
-        per_step_updates: one update per time step (the book) instead of one per batch.
-        discount_weights: multiply step ``t``'s weight by ``gamma^t`` (the book's factor).
-        normalize_advantages: standardise the weights over the batch (batch updates).
-        baseline_epochs: regression steps on the baseline per batch.
-        min_prob: floor on action probabilities (discrete actions), 0 to disable.
-        policy_init: initial weights of a linear policy, flattened (zeros if ``None``).
-        bootstrap_truncated: bootstrap truncated episodes from the learned baseline.
-    """
+    estimator: str = setting("reward_to_go", "step weights: return (R(tau)) or "
+                             "reward_to_go (G_t)", choices=ESTIMATORS)
+    baseline: str = setting("learned", "baseline: none, learned b(s) or average of the "
+                            "weights", choices=BASELINES)
+    policy: str = setting("mlp", "policy network", choices=("linear", "mlp"))
+    baseline_net: str = setting("mlp", "learned baseline network", choices=("linear", "mlp"))
+    hidden_sizes: tuple[int, ...] = setting((64, 64), "MLP hidden layer sizes", low=1)
+    activation: str = setting("tanh", "MLP activation", choices=tuple(ACTIVATIONS))
+    optimizer: str = setting("adam", "policy optimiser (sgd reproduces the book)",
+                             choices=OPTIMIZERS)
+    baseline_optimizer: str = setting("adam", "baseline optimiser", choices=OPTIMIZERS)
+    per_step_updates: bool = setting(False, "one update per time step (the book) instead "
+                                     "of one per batch")
+    discount_weights: bool = setting(False, "multiply step t's weight by gamma^t (the "
+                                     "book's factor)")
+    normalize_advantages: bool = setting(False, "standardise the weights over the batch "
+                                         "(batch updates)")
+    baseline_epochs: int = setting(1, "regression steps on the baseline per batch", low=1)
+    min_prob: float = setting(0.0, "floor on action probabilities (discrete actions)",
+                              low=0.0, high=1.0, high_open=True)
+    policy_init: tuple[float, ...] | None = setting(None, "initial weights of a linear "
+                                                    "policy, flattened (none: zeros)")
+    bootstrap_truncated: bool = setting(True, "bootstrap truncated episodes from the "
+                                        "learned baseline")
 
-    estimator: str = "reward_to_go"
-    baseline: str = "learned"
-    policy: str = "mlp"
-    baseline_net: str = "mlp"
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    optimizer: str = "adam"
-    baseline_optimizer: str = "adam"
-    per_step_updates: bool = False
-    discount_weights: bool = False
-    normalize_advantages: bool = False
-    baseline_epochs: int = 1
-    min_prob: float = 0.0
-    policy_init: tuple[float, ...] | None = None
-    bootstrap_truncated: bool = True
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first bad setting."""
-        check_choice("estimator", self.estimator, ESTIMATORS)
-        check_choice("baseline", self.baseline, BASELINES)
-        check_choice("policy", self.policy, ("linear", "mlp"))
-        check_choice("baseline_net", self.baseline_net, ("linear", "mlp"))
-        check_optimizer("optimizer", self.optimizer)
-        check_optimizer("baseline_optimizer", self.baseline_optimizer)
-        if int(self.baseline_epochs) < 1:
-            raise ValueError(f"baseline_epochs={self.baseline_epochs!r} must be at least 1")
-        if any(int(h) < 1 for h in self.hidden_sizes):
-            raise ValueError(f"hidden_sizes={self.hidden_sizes!r} must be positive integers")
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @struct.dataclass
 class ReinforceHParams:
-    """Numeric hyperparameters (a pytree: ``jax.vmap`` can sweep any of them).
+    """Numeric hyperparameters (a pytree: ``jax.vmap`` can sweep any of them)."""
+
+    learning_rate: float | Array = setting(1e-2, "policy step size", low=0.0, low_open=True)
+    baseline_learning_rate: float | Array = setting(1e-2, "baseline step size", low=0.0,
+                                                    low_open=True)
+    gamma: float | Array = setting(0.99, "discount", low=0.0, high=1.0)
+    entropy_coef: float | Array = setting(0.0, "entropy bonus weight", low=0.0)
+    max_grad_norm: float | Array | None = setting(None, "global-norm gradient clip (none: "
+                                                  "no clipping)", low=0.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+class Baseline(NamedTuple):
+    """A baseline ``b(s)`` for the likelihood-ratio estimator, as pure functions.
 
     Attributes:
-        learning_rate: policy step size (> 0).
-        baseline_learning_rate: baseline step size (> 0).
-        gamma: discount in [0, 1].
-        entropy_coef: entropy bonus weight (>= 0).
-        max_grad_norm: global-norm clip of the gradients (> 0; ``inf`` disables).
+        init: ``init(key, hparams) -> state``.
+        value: ``value(state, obs[..., *obs_shape]) -> b[...]``.
+        fit: ``fit(state, obs[N, ...], weights[N], mask[N], hparams, num_epochs) ->
+            (state, loss)``; rows outside ``mask`` are ignored, and a mask without any
+            row leaves the state unchanged.
+        fit_first: fit on the step's weights before using ``b`` (the running average,
+            as in the book's companion code) rather than after (a learned ``b(s)``).
     """
 
-    learning_rate: float | Array = 1e-2
-    baseline_learning_rate: float | Array = 1e-2
-    gamma: float | Array = 0.99
-    entropy_coef: float | Array = 0.0
-    max_grad_norm: float | Array = float("inf")
+    init: Callable[[PRNGKey, Any], Any]
+    value: Callable[[Any, Any], Array]
+    fit: Callable[[Any, Any, Array, Array, Any, int], tuple[Any, Array]]
+    fit_first: bool = False
 
-    def validate(self) -> None:
-        """Raise ``ValueError`` for a value outside its range (concrete values only)."""
-        inf = float("inf")
-        check_hparams(
-            self,
-            {
-                "learning_rate": (0.0, inf, False, False),
-                "baseline_learning_rate": (0.0, inf, False, False),
-                "gamma": (0.0, 1.0, True, True),
-                "entropy_coef": (0.0, inf, True, False),
-                "max_grad_norm": (0.0, inf, False, True),
-            },
-        )
+
+def make_baseline(kind: str, spec: EnvSpec, net: str = "mlp",
+                  hidden_sizes: tuple[int, ...] = (64, 64), activation: str = "tanh",
+                  optimizer: str = "adam") -> Baseline:
+    """The baseline of ``kind`` (``"none"``, ``"learned"`` or ``"average"``).
+
+    A learned baseline is the value network ``net`` regressed on the weights with
+    ``optimizer`` at ``hparams.baseline_learning_rate``; the average is the running mean
+    of all weights seen.
+    """
+    zero = jnp.zeros((), jnp.float32)
+    if kind == "none":
+        return Baseline(lambda key, h: (), lambda s, obs: zero,
+                        lambda s, obs, w, mask, h, n: (s, zero))
+    if kind == "average":
+
+        def fit_average(s: tuple[Array, Array], obs: Any, w: Array, mask: Array, h: Any,
+                        num_epochs: int) -> tuple[tuple[Array, Array], Array]:
+            mean, count = s
+            count = count + jnp.sum(mask)
+            mean = mean + jnp.sum(jnp.where(mask, w - mean, 0.0)) / jnp.maximum(count, 1.0)
+            return (mean, count), zero
+
+        return Baseline(lambda key, h: (zero, zero), lambda s, obs: s[0], fit_average,
+                        fit_first=True)
+    value = make_value(spec.observation_space, net, hidden_sizes, activation)
+    dummy = spec.observation_space.dummy()
+
+    def tx(h: Any) -> optax.GradientTransformation:
+        return make_optimizer(optimizer, h.baseline_learning_rate, h.max_grad_norm)
+
+    def init(key: PRNGKey, h: Any) -> tuple[Any, Any]:
+        params = value.init(key, dummy)
+        return params, tx(h).init(params)
+
+    def loss_fn(params: Any, obs: Any, w: Array, mask: Array) -> Array:
+        return 0.5 * masked_mean((value.apply(params, obs) - w) ** 2, mask)
+
+    def fit_learned(s: tuple[Any, Any], obs: Any, w: Array, mask: Array, h: Any,
+                    num_epochs: int) -> tuple[tuple[Any, Any], Array]:
+        def step(c: tuple[Any, Any], _: None) -> tuple[tuple[Any, Any], Array]:
+            params, opt = c
+            loss, g = jax.value_and_grad(loss_fn)(params, obs, w, mask)
+            upd, opt = tx(h).update(g, opt, params)
+            return (optax.apply_updates(params, upd), opt), loss
+
+        new, losses = jax.lax.scan(step, s, None, num_epochs)
+        # an all-padding step must not move Adam's moments or the parameters
+        new = jax.tree.map(lambda a, b: jnp.where(jnp.any(mask), a, b), new, s)
+        return new, losses[0]
+
+    return Baseline(init, lambda s, obs: value.apply(s[0], obs), fit_learned)
+
+
+def baseline_step(baseline: Baseline, state: Any, obs: Any, weights: Array, mask: Array,
+                  hparams: Any, num_epochs: int = 1) -> tuple[Array, Any, Array]:
+    """The baseline values for ``weights`` and the fitted baseline, in the baseline's order.
+
+    Returns:
+        ``(b[...], new_state, loss)``: ``b`` from before the fit for a learned baseline,
+        after it for the running average.
+    """
+    if baseline.fit_first:
+        state, loss = baseline.fit(state, obs, weights, mask, hparams, num_epochs)
+        return jnp.broadcast_to(baseline.value(state, obs), weights.shape), state, loss
+    b = jnp.broadcast_to(baseline.value(state, obs), weights.shape)
+    state, loss = baseline.fit(state, obs, weights, mask, hparams, num_epochs)
+    return b, state, loss
 
 
 class ReinforceState(NamedTuple):
-    """Learner state: policy and baseline parameters with their optimiser states."""
+    """Learner state: policy parameters, their optimiser state and the baseline's state."""
 
     policy_params: Any
     policy_opt_state: Any
-    baseline_params: Any
-    baseline_opt_state: Any
-    mean_weight: Array
-    num_weights: Array
+    baseline: Any
 
 
-def _batched(fn: Any) -> Any:
-    """vmap a one-trajectory function over the batch axis 1 of ``[T, B]`` arrays."""
-    return jax.vmap(fn, in_axes=1, out_axes=1)
-
-
-def step_weights(
-    batch: Transition,
-    gamma: Array | float,
-    estimator: str,
-    final_value: Array | None = None,
-    discount_weights: bool = False,
-) -> tuple[Array, Array]:
-    """Per-step weights of the likelihood-ratio estimator, before any baseline.
-
-    Args:
-        batch: ``Transition[T, B]`` from an episode-mode rollout.
-        gamma: discount.
-        estimator: ``"return"`` (``R(tau)`` on every step) or ``"reward_to_go"`` (``G_t``).
-        final_value: ``[T, B]`` ``V(final_obs)`` for bootstrapping truncated steps.
-        discount_weights: also return the book's ``gamma^t`` factors (else ones).
-
-    Returns:
-        ``(weights[T, B], discounts[T, B])``.
-    """
-    fv = jnp.zeros_like(batch.reward) if final_value is None else final_value
-    if estimator == "return":
-        w = _batched(lambda r, te, tr, v: episode_return(r, te, tr, gamma, v))(
-            batch.reward, batch.terminated, batch.truncated, fv
-        )
-    else:
-        w = _batched(lambda r, te, tr, v: reward_to_go(r, te, tr, gamma, v))(
-            batch.reward, batch.terminated, batch.truncated, fv
-        )
-    if discount_weights:
-        start = _batched(episode_start_index)(batch.terminated, batch.truncated)
-        t = jnp.arange(batch.reward.shape[0])[:, None]
-        disc = jnp.asarray(gamma, jnp.float32) ** (t - start).astype(jnp.float32)
-    else:
-        disc = jnp.ones_like(w)
-    return w, disc
-
-
-def surrogate(policy: Network, params: Any, batch: Transition, advantages: Array) -> Array:
-    """Per-episode surrogate ``sum_t valid * A_t * log pi(a_t | s_t)``, ``[B]``.
-
-    Its gradient, averaged over episodes, is the Monte-Carlo policy gradient.
-    """
-    logp = policy.apply(params, batch.obs).log_prob(batch.action)
-    return jnp.sum(jnp.where(batch.valid, jax.lax.stop_gradient(advantages) * logp, 0.0), axis=0)
-
-
-class GradientEstimate(NamedTuple):
-    """A Monte-Carlo gradient: the mean, the per-episode samples and the standard error."""
-
-    mean: Any
-    per_episode: Any
-    stderr: Any
-
-
-def estimate_gradient(
-    key: PRNGKey,
-    env: Environment,
-    env_params: Any,
-    policy: Network,
-    params: Any,
-    num_episodes: int,
-    max_steps: int,
-    gamma: float = 1.0,
-    estimator: str = "return",
-    baseline_fn: Any = None,
-) -> GradientEstimate:
-    """The REINFORCE gradient estimate of ``J`` at ``params`` from ``num_episodes`` episodes.
-
-    Args:
-        key: PRNG key.
-        env, env_params: the environment (unwrapped episodes run up to ``max_steps``).
-        policy, params: the policy network and its parameters.
-        num_episodes: ``N`` independent episodes, run in parallel.
-        max_steps: the longest episode simulated (cut as truncation).
-        gamma: discount.
-        estimator: ``"return"`` or ``"reward_to_go"``.
-        baseline_fn: optional ``b(obs[..., *obs_shape]) -> [...]`` subtracted from weights.
-
-    Returns:
-        ``GradientEstimate`` with leaves ``[...]`` (mean, stderr) and ``[N, ...]`` samples.
-    """
-    check_choice("estimator", estimator, ESTIMATORS)
-    wrapped = training_env(env, episode_mode=True)
-    k_reset, k_run = jax.random.split(key)
-
-    def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-        return sample_action(policy.apply(params, obs), k)
-
-    carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
-    _, batch = rollout(k_run, wrapped, env_params, act_fn, carry, max_steps, episode_mode=True)
-    w, _ = step_weights(batch, gamma, estimator)
-    if baseline_fn is not None:
-        w = w - baseline_fn(batch.obs)
-
-    def one_episode(episode: Transition, weights: Array) -> Any:
-        # Restore a batch axis of one, then differentiate that episode's surrogate alone.
-        one = jax.tree.map(lambda x: x[:, None], episode)
-        return jax.grad(lambda p: surrogate(policy, p, one, weights[:, None])[0])(params)
-
-    per_episode = jax.vmap(one_episode, in_axes=(1, 1))(batch, w)
-    mean = jax.tree.map(lambda g: g.mean(0), per_episode)
-    stderr = jax.tree.map(lambda g: g.std(0, ddof=1) / jnp.sqrt(g.shape[0]), per_episode)
-    return GradientEstimate(mean, per_episode, stderr)
-
-
-def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Learner:
+def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> Learner:
     """Build the REINFORCE learner for an environment spec.
 
     Args:
         spec: observation and action spaces.
-        config: static settings (defaults: reward-to-go with a learned MLP baseline).
+        config: static settings.
+        shape: the run's shape (REINFORCE needs nothing from it beyond the rollout the
+            trainer gives it: whole episodes of up to ``num_steps`` steps).
 
     Returns:
         A ``Learner`` (episode-mode rollouts).
     """
-    cfg = config or ReinforceConfig()
-    cfg.validate()
+    cfg = config
     policy = reinforce_policy(spec, cfg)
+    baseline = make_baseline(cfg.baseline, spec, cfg.baseline_net, cfg.hidden_sizes,
+                             cfg.activation, cfg.baseline_optimizer)
     learned = cfg.baseline == "learned"
-    value = make_value(spec.observation_space, cfg.baseline_net, cfg.hidden_sizes, cfg.activation)
     dummy_obs = spec.observation_space.dummy()
 
     def policy_tx(h: ReinforceHParams) -> optax.GradientTransformation:
         return make_optimizer(cfg.optimizer, h.learning_rate, h.max_grad_norm)
 
-    def value_tx(h: ReinforceHParams) -> optax.GradientTransformation:
-        return make_optimizer(cfg.baseline_optimizer, h.baseline_learning_rate, h.max_grad_norm)
-
     def init(key: PRNGKey, hparams: ReinforceHParams) -> ReinforceState:
-        k_pi, k_v = jax.random.split(key)
+        k_pi, k_b = jax.random.split(key)
         pp = policy.init(k_pi, dummy_obs)
-        vp = value.init(k_v, dummy_obs) if learned else None
-        return ReinforceState(
-            policy_params=pp,
-            policy_opt_state=policy_tx(hparams).init(pp),
-            baseline_params=vp,
-            baseline_opt_state=value_tx(hparams).init(vp) if learned else None,
-            mean_weight=jnp.zeros((), jnp.float32),
-            num_weights=jnp.zeros((), jnp.float32),
-        )
+        return ReinforceState(pp, policy_tx(hparams).init(pp), baseline.init(k_b, hparams))
 
-    def act(
-        state: ReinforceState, obs: Any, key: PRNGKey, deterministic: bool = False
-    ) -> tuple[Array, Array]:
+    def act(key: PRNGKey, state: ReinforceState, obs: Any, deterministic: bool = False
+            ) -> tuple[Array, Array]:
         return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
-    def value_loss(vp: Any, obs: Any, targets: Array, mask: Array) -> Array:
-        return 0.5 * masked_mean((value.apply(vp, obs) - targets) ** 2, mask)
-
-    def weights(
-        state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-    ) -> tuple[Array, Array]:
+    def weights(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+                ) -> tuple[Array, Array]:
         """Step weights and gamma^t factors; truncated steps bootstrap from the baseline."""
         fv = None
         if learned and cfg.bootstrap_truncated:
-            fv = jax.lax.stop_gradient(value.apply(state.baseline_params, batch.final_obs))
+            fv = jax.lax.stop_gradient(baseline.value(state.baseline, batch.final_obs))
         return step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
 
-    def batch_update(
-        state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-    ) -> tuple[ReinforceState, Metrics]:
+    def policy_step(pp: Any, opt: Any, obs: Any, action: Array, adv: Array, valid: Array,
+                    num_episodes: int, entropy_denominator: Array, hparams: ReinforceHParams
+                    ) -> tuple[Any, Any, Array]:
+        """One optimiser step on ``-(1/N) sum valid A log pi - c H``; where no step is
+        valid the parameters and optimiser state are kept. Returns ``[grad norm,
+        policy loss, entropy]``."""
+
+        def loss_fn(p: Any) -> tuple[Array, tuple[Array, Array]]:
+            dist = policy.apply(p, obs)
+            pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0)) / num_episodes
+            ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0)) / entropy_denominator
+            return pg - hparams.entropy_coef * ent, (pg, ent)
+
+        grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(pp)
+        upd, new_opt = policy_tx(hparams).update(grads, opt, pp)
+        new_pp = optax.apply_updates(pp, upd)
+        pp, opt = jax.tree.map(lambda a, b: jnp.where(jnp.any(valid), a, b),
+                               (new_pp, new_opt), (pp, opt))
+        return pp, opt, jnp.stack([global_norm(grads), pg, ent])
+
+    def batch_update(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+                     ) -> tuple[ReinforceState, Metrics]:
         num_episodes = batch.reward.shape[1]
         w, disc = weights(state, batch, hparams)
-        if learned:
-            b = value.apply(state.baseline_params, batch.obs)
-        elif cfg.baseline == "average":
-            b = jnp.broadcast_to(state.mean_weight, w.shape)
-        else:
-            b = jnp.zeros_like(w)
-        adv = disc * (w - b)
+        b, b_state, b_loss = baseline_step(baseline, state.baseline, batch.obs, w,
+                                           batch.valid, hparams, cfg.baseline_epochs)
+        adv = jax.lax.stop_gradient(disc * (w - b))
         if cfg.normalize_advantages:
             mu = masked_mean(adv, batch.valid)
             sd = jnp.sqrt(masked_mean((adv - mu) ** 2, batch.valid))
             adv = (adv - mu) / (sd + 1e-8)
+        num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
+        pp, p_opt, sums = policy_step(state.policy_params, state.policy_opt_state, batch.obs,
+                                      batch.action, adv, batch.valid, num_episodes, num_valid,
+                                      hparams)
+        metrics = {"policy_loss": sums[1], "baseline_loss": b_loss, "entropy": sums[2],
+                   "grad_norm": sums[0]}
+        return ReinforceState(pp, p_opt, b_state), metrics
 
-        def loss_fn(pp: Any) -> tuple[Array, tuple[Array, Array]]:
-            pg = -jnp.sum(surrogate(policy, pp, batch, adv)) / num_episodes
-            ent = masked_mean(policy.apply(pp, batch.obs).entropy(), batch.valid)
-            return pg - hparams.entropy_coef * ent, (pg, ent)
-
-        (_, (pg_loss, ent)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            state.policy_params
-        )
-        updates, p_opt = policy_tx(hparams).update(grads, state.policy_opt_state,
-                                                   state.policy_params)
-        pp = optax.apply_updates(state.policy_params, updates)
-        vp, v_opt, v_loss = state.baseline_params, state.baseline_opt_state, jnp.zeros(())
-        if learned:
-
-            def fit(carry: tuple[Any, Any], _: None) -> tuple[tuple[Any, Any], Array]:
-                params, opt = carry
-                loss, g = jax.value_and_grad(value_loss)(params, batch.obs, w, batch.valid)
-                upd, opt = value_tx(hparams).update(g, opt, params)
-                return (optax.apply_updates(params, upd), opt), loss
-
-            (vp, v_opt), losses = jax.lax.scan(fit, (vp, v_opt), None, cfg.baseline_epochs)
-            v_loss = losses[0]
-        mean_w, count = state.mean_weight, state.num_weights
-        if cfg.baseline == "average":
-            n = jnp.sum(batch.valid)
-            count = count + n
-            mean_w = mean_w + jnp.sum(jnp.where(batch.valid, w - mean_w, 0.0)) / jnp.maximum(
-                count, 1.0
-            )
-        new = ReinforceState(pp, p_opt, vp, v_opt, mean_w, count)
-        metrics = {
-            "policy_loss": pg_loss,
-            "baseline_loss": v_loss,
-            "entropy": ent,
-            "grad_norm": global_norm(grads),
-        }
-        return new, metrics
-
-    def per_step_update(
-        state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-    ) -> tuple[ReinforceState, Metrics]:
+    def per_step_update(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+                        ) -> tuple[ReinforceState, Metrics]:
         num_episodes = batch.reward.shape[1]
         w, disc = weights(state, batch, hparams)
 
         def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
-            # Returns per-step sums [grad norm, policy loss, entropy, baseline loss].
+            # Per-step sums [grad norm, policy loss, entropy, baseline loss].
             obs, action, w_t, disc_t, valid = xs
-            any_valid = jnp.any(valid)
-            mean_w, count = s.mean_weight, s.num_weights
-            vp, v_opt = s.baseline_params, s.baseline_opt_state
-            v_loss = jnp.zeros(())
-            if learned:
-                b = value.apply(vp, obs)
-                v_loss, g = jax.value_and_grad(value_loss)(vp, obs, w_t, valid)
-                upd, v_opt_new = value_tx(hparams).update(g, v_opt, vp)
-                vp_new = optax.apply_updates(vp, upd)
-                vp, v_opt = jax.tree.map(
-                    lambda a, c: jnp.where(any_valid, a, c), (vp_new, v_opt_new), (vp, v_opt)
-                )
-            elif cfg.baseline == "average":
-                n = jnp.sum(valid)
-                count = count + n
-                mean_w = mean_w + jnp.sum(jnp.where(valid, w_t - mean_w, 0.0)) / jnp.maximum(
-                    count, 1.0
-                )
-                b = jnp.broadcast_to(mean_w, w_t.shape)
-            else:
-                b = jnp.zeros_like(w_t)
+            b, b_state, b_loss = baseline_step(baseline, s.baseline, obs, w_t, valid, hparams)
             adv = jax.lax.stop_gradient(disc_t * (w_t - b))
-
-            def loss_fn(pp: Any) -> tuple[Array, tuple[Array, Array]]:
-                dist = policy.apply(pp, obs)
-                pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0))
-                ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0))
-                return (pg - hparams.entropy_coef * ent) / num_episodes, (pg, ent)
-
-            grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(s.policy_params)
-            upd, p_opt_new = policy_tx(hparams).update(grads, s.policy_opt_state,
-                                                       s.policy_params)
-            pp_new = optax.apply_updates(s.policy_params, upd)
-            pp, p_opt = jax.tree.map(
-                lambda a, c: jnp.where(any_valid, a, c),
-                (pp_new, p_opt_new),
-                (s.policy_params, s.policy_opt_state),
-            )
-            sums = jnp.stack([global_norm(grads), pg, ent, v_loss * jnp.any(valid)])
-            return ReinforceState(pp, p_opt, vp, v_opt, mean_w, count), sums
+            pp, p_opt, sums = policy_step(s.policy_params, s.policy_opt_state, obs, action,
+                                          adv, valid, num_episodes,
+                                          jnp.asarray(num_episodes, jnp.float32), hparams)
+            sums = jnp.concatenate([sums, (b_loss * jnp.any(valid))[None]])
+            return ReinforceState(pp, p_opt, b_state), sums
 
         xs = (batch.obs, batch.action, w, disc, batch.valid)
         num_steps = batch.reward.shape[0]
@@ -426,8 +300,8 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
                 lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
             )
             s, sums = jax.lax.scan(body, s, chunk)
-            acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()), acc[1:] + sums[:, 1:]
-                                   .sum(0)])
+            acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()),
+                                   acc[1:] + sums[:, 1:].sum(0)])
             return i + 1, s, acc
 
         # Metrics are summed inside the loop: evaluating the policy on the whole padded
@@ -438,30 +312,30 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig | None = None) -> Lear
         num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
         num_updates = jnp.maximum(jnp.sum(jnp.any(batch.valid, axis=1)), 1).astype(jnp.float32)
         metrics = {
-            "policy_loss": acc[1] / num_episodes,
+            "policy_loss": acc[1],
             "baseline_loss": acc[3] / num_updates,
-            "entropy": acc[2] / num_valid,
+            "entropy": acc[2] * num_episodes / num_valid,
             "grad_norm": acc[0],
         }
         return new, metrics
 
-    def update(
-        state: ReinforceState, batch: Transition, key: PRNGKey, hparams: ReinforceHParams
-    ) -> tuple[ReinforceState, Metrics]:
+    def update(state: ReinforceState, batch: Transition, key: PRNGKey,
+               hparams: ReinforceHParams) -> tuple[ReinforceState, Metrics]:
         if cfg.per_step_updates:
             return per_step_update(state, batch, hparams)
         return batch_update(state, batch, hparams)
 
-    def value_fn(state: ReinforceState, obs: Any) -> Array:
-        return value.apply(state.baseline_params, obs)
-
     return Learner(init=init, act=act, update=update, rollout_mode="episodes",
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
-                   value=value_fn if learned else None)
+                   value=(lambda s, o: baseline.value(s.baseline, o)) if learned else None,
+                   spec=spec)
 
 
 def reinforce_policy(spec: EnvSpec, config: ReinforceConfig | None = None) -> Network:
     """The policy network ``make_reinforce`` builds for ``spec`` and ``config``."""
     cfg = config or ReinforceConfig()
+    if cfg.policy_init is not None and isinstance(spec.action_space, Box):
+        raise ValueError("policy_init is not allowed for continuous actions: it sets the "
+                         "weights of a linear softmax policy")
     return make_policy(spec.observation_space, spec.action_space, cfg.policy, cfg.hidden_sizes,
                        cfg.activation, cfg.min_prob, cfg.policy_init)

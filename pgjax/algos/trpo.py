@@ -20,14 +20,13 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from pgjax.algos.common import check_choice, check_hparams
-from pgjax.algos.ppo import explained_variance, normalize_advantages
+from pgjax.algos.common import check_minibatches, sgd_epochs
 from pgjax.distributions import kl_divergence, sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import make_policy, make_value
-from pgjax.ops import permutations
-from pgjax.returns import gae
-from pgjax.types import Array, Learner, Metrics, PRNGKey, Transition
+from pgjax.nets import ACTIVATIONS, make_policy, make_value
+from pgjax.returns import batch_advantages_and_targets, explained_variance, normalize_advantages
+from pgjax.settings import check_fields, setting
+from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 
 def conjugate_gradient(
@@ -70,64 +69,35 @@ def fisher_vector_product(kl_fn: Callable[[Array], Array], theta: Array, v: Arra
 
 @dataclass(frozen=True)
 class TRPOConfig:
-    """Static settings of TRPO / NPG.
+    """Static settings of TRPO / NPG (``pgjax algos trpo`` lists them)."""
 
-    Attributes:
-        method: ``"trpo"`` (line search on the KL constraint) or ``"npg"`` (no search).
-        cg_iterations: conjugate-gradient iterations.
-        line_search_steps: backtracking halvings tried by TRPO.
-        value_epochs, value_minibatches: critic regression per batch.
-        hidden_sizes, activation: the networks.
-    """
+    method: str = setting("trpo", "trpo (line search on the KL constraint) or npg (no "
+                          "search)", choices=("trpo", "npg"))
+    cg_iterations: int = setting(10, "conjugate-gradient iterations", low=1)
+    line_search_steps: int = setting(10, "backtracking halvings tried by TRPO", low=1)
+    value_epochs: int = setting(5, "critic regression epochs per batch", low=1)
+    value_minibatches: int = setting(4, "critic minibatches per epoch (must divide the "
+                                     "batch)", low=1)
+    hidden_sizes: tuple[int, ...] = setting((64, 64), "hidden layer sizes", low=1)
+    activation: str = setting("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
 
-    method: str = "trpo"
-    cg_iterations: int = 10
-    line_search_steps: int = 10
-    value_epochs: int = 5
-    value_minibatches: int = 4
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-
-    def validate(self) -> None:
-        check_choice("method", self.method, ("trpo", "npg"))
-        for name in ("cg_iterations", "line_search_steps", "value_epochs", "value_minibatches"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name}={getattr(self, name)!r} must be at least 1")
-
-    def check_rollout(self, num_envs: int, num_steps: int) -> None:
-        if (num_envs * num_steps) % self.value_minibatches:
-            raise ValueError(
-                f"value_minibatches={self.value_minibatches} does not divide the batch of "
-                f"{num_envs} x {num_steps} = {num_envs * num_steps}"
-            )
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @struct.dataclass
 class TRPOHParams:
-    """Numeric hyperparameters of TRPO / NPG.
+    """Numeric hyperparameters of TRPO / NPG (a pytree: vmap can sweep them)."""
 
-    Attributes:
-        max_kl: trust-region size delta (> 0).
-        damping: added to the Fisher matrix (>= 0).
-        value_learning_rate: Adam step of the critic (> 0).
-        gamma, gae_lambda: returns and advantages, in [0, 1].
-    """
+    max_kl: float | Array = setting(0.01, "trust-region size delta", low=0.0, low_open=True)
+    damping: float | Array = setting(0.1, "added to the Fisher matrix", low=0.0)
+    value_learning_rate: float | Array = setting(1e-3, "Adam step of the critic", low=0.0,
+                                                 low_open=True)
+    gamma: float | Array = setting(0.99, "discount", low=0.0, high=1.0)
+    gae_lambda: float | Array = setting(0.97, "GAE trace parameter", low=0.0, high=1.0)
 
-    max_kl: float | Array = 0.01
-    damping: float | Array = 0.1
-    value_learning_rate: float | Array = 1e-3
-    gamma: float | Array = 0.99
-    gae_lambda: float | Array = 0.97
-
-    def validate(self) -> None:
-        inf = float("inf")
-        check_hparams(self, {
-            "max_kl": (0.0, inf, False, False),
-            "damping": (0.0, inf, True, False),
-            "value_learning_rate": (0.0, inf, False, False),
-            "gamma": (0.0, 1.0, True, True),
-            "gae_lambda": (0.0, 1.0, True, True),
-        })
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 class TRPOState(NamedTuple):
@@ -136,10 +106,14 @@ class TRPOState(NamedTuple):
     value_opt_state: Any
 
 
-def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
-    """Build TRPO or the natural policy gradient (``method="npg"``), streaming rollouts."""
-    cfg = config or TRPOConfig()
-    cfg.validate()
+def make_trpo(spec: EnvSpec, config: TRPOConfig, shape: RunShape) -> Learner:
+    """Build TRPO or the natural policy gradient (``method="npg"``), streaming rollouts.
+
+    Raises:
+        ValueError: if ``value_minibatches`` does not divide the run's batch.
+    """
+    cfg = config
+    check_minibatches(cfg.value_minibatches, shape, "value_minibatches")
     policy = make_policy(spec.observation_space, spec.action_space, "mlp", cfg.hidden_sizes,
                          cfg.activation)
     value = make_value(spec.observation_space, "mlp", cfg.hidden_sizes, cfg.activation)
@@ -153,7 +127,7 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
         vp = value.init(k_v, dummy)
         return TRPOState(policy.init(k_pi, dummy), vp, value_tx(hparams).init(vp))
 
-    def act(state: TRPOState, obs: Any, key: PRNGKey, deterministic: bool = False
+    def act(key: PRNGKey, state: TRPOState, obs: Any, deterministic: bool = False
             ) -> tuple[Array, Array]:
         return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
 
@@ -163,11 +137,10 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
         n = num_steps * num_envs
         values = value.apply(state.value_params, batch.obs)
         next_values = value.apply(state.value_params, batch.final_obs)
-        adv = jax.vmap(gae, in_axes=(1, 1, 1, 1, 1, 0, None, None), out_axes=1)(
-            batch.reward, values, batch.terminated, batch.truncated, next_values,
-            next_values[-1], hparams.gamma, hparams.gae_lambda,
-        )
-        targets = (adv + values).reshape(n)
+        adv, targets = batch_advantages_and_targets(
+            batch.reward, values, next_values, batch.terminated, batch.truncated,
+            hparams.gamma, hparams.gae_lambda)
+        targets = targets.reshape(n)
         obs = batch.obs.reshape((n,) + batch.obs.shape[2:])
         actions = batch.action.reshape((n,) + batch.action.shape[2:])
         a = normalize_advantages(adv.reshape(n))
@@ -206,30 +179,18 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
             accepted = jnp.where(found, fracs[first], 0.0)
         new_policy = unravel(theta)
 
-        def v_loss(vp: Any, o: Array, t: Array) -> Array:
-            return 0.5 * jnp.mean((value.apply(vp, o) - t) ** 2)
+        def v_loss(vp: Any, mb: tuple[Array, Array]) -> tuple[Array, Metrics]:
+            o, t = mb
+            return 0.5 * jnp.mean((value.apply(vp, o) - t) ** 2), {}
 
-        def v_epoch(c: tuple[Any, Any], perm: Array) -> tuple[tuple[Any, Any], Array]:
-            def step(c2: tuple[Any, Any], mb: tuple[Array, Array]) -> tuple[tuple[Any, Any],
-                                                                            Array]:
-                vp, opt = c2
-                loss, grads = jax.value_and_grad(v_loss)(vp, *mb)
-                upd, opt = value_tx(hparams).update(grads, opt, vp)
-                return (optax.apply_updates(vp, upd), opt), loss
-
-            mbs = jax.tree.map(lambda y: y[perm].reshape((cfg.value_minibatches, -1)
-                                                         + y.shape[1:]), (obs, targets))
-            c, losses = jax.lax.scan(step, c, mbs)
-            return c, losses.mean()
-
-        (vp, v_opt), v_losses = jax.lax.scan(v_epoch, (state.value_params,
-                                                       state.value_opt_state),
-                                             permutations(key, cfg.value_epochs, n))
+        vp, v_opt, v_metrics = sgd_epochs(v_loss, state.value_params, state.value_opt_state,
+                                          value_tx(hparams), (obs, targets), key,
+                                          cfg.value_epochs, cfg.value_minibatches)
         metrics = {
             "policy_gain": surrogate(theta) - base,
             "kl": mean_kl(theta),
             "step_fraction": accepted,
-            "value_loss": v_losses[-1],
+            "value_loss": v_metrics["loss"],
             "entropy": jnp.mean(old.entropy()),
             "grad_norm": jnp.linalg.norm(g),
             "explained_variance": explained_variance(values.reshape(n), targets),
@@ -237,6 +198,5 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig | None = None) -> Learner:
         return TRPOState(new_policy, vp, v_opt), metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   check_rollout=cfg.check_rollout,
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
-                   value=lambda s, o: value.apply(s.value_params, o))
+                   value=lambda s, o: value.apply(s.value_params, o), spec=spec)

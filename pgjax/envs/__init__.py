@@ -2,10 +2,10 @@
 
 from pgjax.envs.bandit import Bandit, BanditParams, RockPaperScissors, RPSParams
 from pgjax.envs.cartpole import CartPole, CartPoleParams
-from pgjax.envs.core import Environment, EnvSpec, TabularModel, check_action
+from pgjax.envs.core import Environment, EnvSpec, TabularModel, check_action, make_timestep
 from pgjax.envs.corridor import CorridorParams, ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld, GridworldParams
-from pgjax.envs.registry import make, register, registered_envs
+from pgjax.envs.registry import EnvFactory, env_factory, make, register, registered_envs
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.tabular import TabularEnv
 from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimit, Wrapper
@@ -20,6 +20,7 @@ __all__ = [
     "CartPoleParams",
     "CorridorParams",
     "Discrete",
+    "EnvFactory",
     "EnvSpec",
     "Environment",
     "EpisodeStats",
@@ -33,7 +34,9 @@ __all__ = [
     "TimeLimit",
     "Wrapper",
     "check_action",
+    "env_factory",
     "make",
+    "make_timestep",
     "register",
     "registered_envs",
 ]

@@ -89,11 +89,30 @@ class Environment:
         """Start an episode. Returns ``(state, timestep)`` with reward 0 and no flags set."""
         return self.reset_env(key, params)
 
-    def step(self, key: PRNGKey, state: Any, action: Array, params: Any) -> tuple[Any, TimeStep]:
-        """Advance one step. Raises ``ValueError`` eagerly for an action outside the space."""
+    def step(self, key: PRNGKey, state: Any, action: Array, params: Any,
+             predrawn: Any = None) -> tuple[Any, TimeStep]:
+        """Advance one step. Raises ``ValueError`` eagerly for an action outside the space.
+
+        ``predrawn`` is this step's slice of what ``predraw`` returned (``None`` if
+        nothing was drawn ahead); an environment that draws nothing ahead ignores it.
+        """
         if _is_concrete(action):
             check_action(self.action_space, action)
         return self.step_env(key, state, action, params)
+
+    def predraw(self, keys: PRNGKey, params: Any) -> tuple[PRNGKey, Any]:
+        """Draw ahead the randomness of many steps, one batched call.
+
+        Args:
+            keys: step keys with any leading shape (a rollout passes ``[T, B]``).
+            params: the params.
+
+        Returns:
+            ``(step_keys, predrawn)``: the keys to pass to ``step`` and a pytree with the
+            same leading shape (or ``None``) whose slices go to ``step(..., predrawn)``.
+            The default draws nothing: ``(keys, None)``.
+        """
+        return keys, None
 
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[Any, TimeStep]:
         raise NotImplementedError

@@ -6,22 +6,43 @@ state, so wrappers compose and stay vmappable.
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from pgjax.envs.core import Environment, TabularModel
+from pgjax.envs.core import Environment, TabularModel, _is_concrete, check_action
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.types import Array, EpisodeInfo, PRNGKey, TimeStep
 
 
 class Wrapper(Environment):
-    """Forwards everything to ``env``; subclasses override ``reset_env``/``step_env``."""
+    """Forwards everything to ``env``; subclasses override ``reset_env``/``step_env``.
+
+    A subclass whose ``step_env`` takes a ``predrawn`` argument and passes it on to
+    ``self.env.step`` lets the environments below it draw ahead (``predraw``) wherever
+    it sits in the stack; one whose ``step_env`` has no such argument turns drawing
+    ahead off below it (the results are the same, only slower).
+    """
 
     def __init__(self, env: Environment):
         self.env = env
         self.name = env.name
+        self._forwards = "predrawn" in inspect.signature(type(self).step_env).parameters
+
+    def step(self, key: PRNGKey, state: Any, action: Array, params: Any,
+             predrawn: Any = None) -> tuple[Any, TimeStep]:
+        if not self._forwards:
+            return Environment.step(self, key, state, action, params)
+        if _is_concrete(action):
+            check_action(self.action_space, action)
+        return self.step_env(key, state, action, params, predrawn)  # type: ignore[call-arg]
+
+    def predraw(self, keys: PRNGKey, params: Any) -> tuple[PRNGKey, Any]:
+        if self._forwards:
+            return self.env.predraw(keys, params)
+        return keys, None
 
     @property
     def default_params(self) -> Any:
@@ -49,10 +70,10 @@ class Wrapper(Environment):
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[Any, TimeStep]:
         return self.env.reset(key, params)
 
-    def step_env(
-        self, key: PRNGKey, state: Any, action: Array, params: Any
+    def step_env(  # type: ignore[override]
+        self, key: PRNGKey, state: Any, action: Array, params: Any, predrawn: Any = None
     ) -> tuple[Any, TimeStep]:
-        return self.env.step(key, state, action, params)
+        return self.env.step(key, state, action, params, predrawn)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.env!r})"
@@ -84,10 +105,11 @@ class TimeLimit(Wrapper):
         inner, ts = self.env.reset(key, params)
         return TimeLimitState(inner, jnp.zeros((), jnp.int32)), ts
 
-    def step_env(
-        self, key: PRNGKey, state: TimeLimitState, action: Array, params: Any
+    def step_env(  # type: ignore[override]
+        self, key: PRNGKey, state: TimeLimitState, action: Array, params: Any,
+        predrawn: Any = None,
     ) -> tuple[TimeLimitState, TimeStep]:
-        inner, ts = self.env.step(key, state.inner, action, params)
+        inner, ts = self.env.step(key, state.inner, action, params, predrawn)
         count = state.step_count + 1
         truncated = (ts.truncated | (count >= self.max_steps)) & ~ts.terminated
         return TimeLimitState(inner, count), ts._replace(truncated=truncated)
@@ -100,6 +122,9 @@ def _select(pred: Array, on_true: Any, on_false: Any) -> Any:
     return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
+PREDRAW_BYTES = 64 * 2**20  # largest block of reset states AutoReset draws ahead
+
+
 class AutoReset(Wrapper):
     """Start a fresh episode, drawn from the step key, whenever one ends.
 
@@ -107,10 +132,11 @@ class AutoReset(Wrapper):
     the observation the transition really reached; reward and flags are those of the
     ending transition. The reset is always a new draw, never a cached first state.
 
-    ``step(key, ...)`` equals ``step_or_reset(k_step, ..., reset)`` with
-    ``k_step, k_reset = split_key(key)`` and ``reset = env.reset(k_reset, params)``, so a
-    rollout may draw the resets of many steps in one batched call beforehand (on a CPU
-    each small PRNG call costs more than a CartPole step) and get the same result.
+    ``step(key, ...)`` splits ``k_step, k_reset = split_key(key)``, steps the inner
+    environment with ``k_step`` and, where the episode ended, continues from
+    ``env.reset(k_reset)``. ``predraw`` makes the same reset draws for many steps in one
+    batched call (on a CPU each small PRNG call costs more than a CartPole step), unless
+    those states would take more than ``PREDRAW_BYTES``; the results are the same.
     """
 
     @staticmethod
@@ -119,22 +145,30 @@ class AutoReset(Wrapper):
         k_step, k_reset = jax.random.split(key)
         return k_step, k_reset
 
-    def step_env(
-        self, key: PRNGKey, state: Any, action: Array, params: Any
-    ) -> tuple[Any, TimeStep]:
-        key_step, key_reset = self.split_key(key)
-        reset = self.env.reset(key_reset, params)
-        return self.step_or_reset(key_step, state, action, params, reset)
+    def predraw(self, keys: PRNGKey, params: Any) -> tuple[PRNGKey, Any]:
+        flat = keys.reshape(-1)
+        one = jax.eval_shape(lambda k: self.env.reset(k, params), flat[0])
+        size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(one))
+        if size * flat.shape[0] > PREDRAW_BYTES:
+            return keys, None
+        k_step, k_reset = jax.vmap(self.split_key)(flat)
+        resets = jax.vmap(self.env.reset, in_axes=(0, None))(k_reset, params)
 
-    def step_or_reset(
-        self, key: PRNGKey, state: Any, action: Array, params: Any, reset: tuple[Any, TimeStep]
-    ) -> tuple[Any, TimeStep]:
-        """Step the inner env with ``key``; where the episode ends, continue from ``reset``.
+        def back(x: Array) -> Array:
+            return x.reshape(keys.shape + x.shape[1:])
 
-        Args:
-            reset: ``(state, timestep)`` of a fresh episode, as ``self.env.reset`` returns.
-        """
-        next_state, ts = self.env.step(key, state, action, params)
+        k_step, inner = self.env.predraw(back(k_step), params)
+        return k_step, (jax.tree.map(back, resets), inner)
+
+    def step_env(  # type: ignore[override]
+        self, key: PRNGKey, state: Any, action: Array, params: Any, predrawn: Any = None
+    ) -> tuple[Any, TimeStep]:
+        if predrawn is None:
+            key, key_reset = self.split_key(key)
+            reset, inner = self.env.reset(key_reset, params), None
+        else:
+            reset, inner = predrawn
+        next_state, ts = self.env.step(key, state, action, params, inner)
         reset_state, reset_ts = reset
         done = ts.terminated | ts.truncated
         new_state = _select(done, reset_state, next_state)
@@ -162,10 +196,11 @@ class EpisodeStats(Wrapper):
         info = dict(ts.info, episode=EpisodeInfo(jnp.asarray(False), zero_f, zero_i))
         return EpisodeStatsState(inner, zero_f, zero_i), ts._replace(info=info)
 
-    def step_env(
-        self, key: PRNGKey, state: EpisodeStatsState, action: Array, params: Any
+    def step_env(  # type: ignore[override]
+        self, key: PRNGKey, state: EpisodeStatsState, action: Array, params: Any,
+        predrawn: Any = None,
     ) -> tuple[EpisodeStatsState, TimeStep]:
-        inner, ts = self.env.step(key, state.inner, action, params)
+        inner, ts = self.env.step(key, state.inner, action, params, predrawn)
         ret = state.episode_return + ts.reward
         length = state.episode_length + 1
         done = ts.terminated | ts.truncated

@@ -1,0 +1,300 @@
+"""The entry points: ``pgjax.train`` (one call) and ``pgjax.make_trainer`` (composable).
+
+``pgjax.train(env, algo, **settings)`` validates every setting, builds the learner with the
+run's shape, compiles once and runs, and returns a ``Result``; ``pgjax.make_trainer(env,
+algo, **settings)`` returns the pure function underneath with its hyperparameters, for
+users who compose ``jax.jit`` and ``jax.vmap`` themselves. The CLI is argument parsing and
+output on top of these two.
+
+Seeds: ``train(seed=s, num_seeds=n)`` runs the seeds ``s, s + 1, ..., s + n - 1``, run ``i``
+with ``jax.random.key(s + i)``, so each run equals ``train(seed=s + i)`` and
+``jax.jit(trainer)(jax.random.key(s + i), hparams)``. A sweep runs those seeds for every
+configuration (the same seeds across configurations).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.algos import (
+    AlgoSpec,
+    apply_settings,
+    env_defaults,
+    get_algo,
+    registered_algos,
+    used_settings,
+)
+from pgjax.envs.core import Environment
+from pgjax.envs.registry import make, registered_envs
+from pgjax.export import export_policy
+from pgjax.trainer import (
+    BatchedTrainer,
+    Progress,
+    Timing,
+    Trainer,
+    TrainOutput,
+    drive,
+    run_shape,
+    sweep_grid,
+)
+from pgjax.types import Array, PRNGKey
+
+EnvArg = str | tuple[Environment, Any]
+AlgoArg = str | AlgoSpec
+
+
+def _resolve_env(env: EnvArg, env_options: Mapping[str, Any] | None
+                 ) -> tuple[Environment, Any, str | None]:
+    if isinstance(env, str):
+        built, params = make(env, **dict(env_options or {}))
+        return built, params, env
+    if (isinstance(env, tuple) and len(env) == 2 and isinstance(env[0], Environment)):
+        if env_options:
+            raise ValueError("env_options is not allowed with an (env, params) pair: give "
+                             "the options to pgjax.make instead")
+        name = env[0].name if env[0].name in registered_envs() else None
+        return env[0], env[1], name
+    raise ValueError(f"env={env!r} is not allowed: a registered name (see pgjax.envs) or "
+                     "an (env, params) pair from pgjax.make")
+
+
+def _resolve_algo(algo: AlgoArg) -> tuple[AlgoSpec, str]:
+    if isinstance(algo, str):
+        return get_algo(algo), algo
+    if isinstance(algo, AlgoSpec):
+        names = [n for n in registered_algos() if get_algo(n) is algo]
+        return algo, names[0] if names else "custom"
+    raise ValueError(f"algo={algo!r} is not allowed: a registered name (see pgjax.algos) or "
+                     "an AlgoSpec")
+
+
+@dataclass(frozen=True)
+class Built:
+    """Everything ``make_trainer`` resolved: the trainer, its settings and their origin."""
+
+    trainer: Trainer
+    hparams: Any
+    algo: AlgoSpec
+    algo_name: str
+    env_name: str | None
+    env_options: dict[str, Any]
+    settings: dict[str, Any]  # every declared setting's value
+
+
+def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = None,
+          **settings: Any) -> Built:
+    """Resolve and validate everything, build the learner with the run's shape and the
+    trainer; nothing is compiled. ``make_trainer`` and ``train`` both start here."""
+    env_obj, env_params, env_name = _resolve_env(env, env_options)
+    spec, algo_name = _resolve_algo(algo)
+    merged = {**env_defaults(spec, env_name), **settings}
+    config, hparams, loop = apply_settings(spec, merged, algo_name)
+    shape = run_shape(loop, spec.rollout_mode == "episodes", env_obj.max_episode_steps)
+    learner = spec.make(env_obj.spec, config, shape)
+    if learner.rollout_mode != spec.rollout_mode:
+        raise ValueError(f"{algo_name}: the learner's rollout_mode {learner.rollout_mode!r} "
+                         f"differs from its AlgoSpec's {spec.rollout_mode!r}")
+    trainer = Trainer(env_obj, env_params, learner, loop, shape)
+    trainer.check(hparams)
+    used = used_settings(config, hparams, loop)
+    trainer.settings = used
+    return Built(trainer, hparams, spec, algo_name, env_name, dict(env_options or {}), used)
+
+
+def make_trainer(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = None,
+                 **settings: Any) -> tuple[Trainer, Any]:
+    """The pure training function of ``algo`` on ``env`` and its hyperparameters.
+
+    Args:
+        env: a registered environment name or an ``(env, params)`` pair.
+        algo: a registered algorithm name or an ``AlgoSpec``.
+        env_options: options for ``pgjax.make`` (constructor options, params fields,
+            ``max_steps``), with a registered name.
+        **settings: learner, hyperparameter and loop settings by name (``pgjax algos
+            NAME`` lists them); each is checked against its declared type and range.
+
+    Returns:
+        ``(trainer, hparams)``: ``trainer(key, hparams) -> TrainOutput`` is one pure
+        function of the whole run (``jax.jit`` it, ``jax.vmap`` it over keys and
+        hyperparameters).
+
+    Raises:
+        ValueError: for any bad setting, before anything is traced or compiled.
+    """
+    built = build(env, algo, env_options, **settings)
+    return built.trainer, built.hparams
+
+
+class Result:
+    """What ``pgjax.train`` returns.
+
+    Attributes:
+        metrics: ``name -> [iterations]`` numpy arrays, ``[runs, iterations]`` when there
+            are several runs (seeds x configurations, configuration-major).
+        state: the final learner state (leading run axis when there are several runs).
+        eval_returns: the final evaluation's returns, ``[episodes]`` or
+            ``[runs, episodes]``.
+        timing: ``compile_s``, ``run_s``, ``env_steps`` and ``env_steps_per_s``.
+        config: every setting used, JSON-serialisable; ``pgjax.train(**config)``
+            reproduces the run.
+        trainer, hparams: the trainer and the hyperparameters of the run(s).
+        combos: the swept configurations (``[{}]`` without a sweep).
+        num_runs: runs in the result.
+    """
+
+    def __init__(self, out: TrainOutput, timing: Timing, built: Built, hparams: Any,
+                 config: dict[str, Any], combos: list[dict[str, float]], num_runs: int,
+                 batched: bool):
+        self.metrics: dict[str, np.ndarray] = {k: np.asarray(v) for k, v in
+                                               out.metrics.items()}
+        self.state = out.state
+        self.eval_returns = np.asarray(out.eval_returns)
+        self.timing = timing._asdict()
+        self.config = config
+        self.trainer = built.trainer
+        self.hparams = hparams
+        self.combos = combos
+        self.num_runs = num_runs
+        self.batched = batched
+        self._built = built
+
+    def _state_of(self, run: int) -> Any:
+        if not self.batched:
+            if run != 0:
+                raise ValueError(f"run={run} is not allowed: this result holds one run")
+            return self.state
+        if not 0 <= run < self.num_runs:
+            raise ValueError(f"run={run} is not allowed: this result holds runs 0 .. "
+                             f"{self.num_runs - 1}")
+        return jax.tree.map(lambda x: x[run], self.state)
+
+    def policy_for(self, run: int = 0, greedy: bool = True) -> Callable[..., Any]:
+        """The policy of run ``run`` (see ``policy``)."""
+        return export_policy(self.trainer.learner, self._state_of(run), greedy)
+
+    @property
+    def policy(self) -> Callable[..., Any]:
+        """The trained greedy policy (of the first run): ``policy(obs) -> action`` for one
+        observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``, the learner's
+        observation normalisation applied; numpy in, numpy out (JAX in, JAX out)."""
+        return self.policy_for(0)
+
+    def evaluate(self, num_episodes: int = 100, greedy: bool = True, seed: int = 0
+                 ) -> np.ndarray:
+        """Returns of fresh evaluation episodes of the trained policy (or policies).
+
+        Args:
+            num_episodes: episodes per run.
+            greedy: act with the distribution's mode; false samples actions.
+            seed: PRNG seed of the episodes.
+
+        Returns:
+            ``[num_episodes]``, or ``[runs, num_episodes]`` for several runs.
+        """
+        if int(num_episodes) < 1:
+            raise ValueError(f"num_episodes={num_episodes!r} is not allowed: at least 1")
+        trainer = self.trainer
+
+        def one(key: PRNGKey, state: Any) -> Array:
+            return trainer.evaluate(key, state, None, int(num_episodes), greedy)
+
+        key = jax.random.key(seed)
+        if not self.batched:
+            return np.asarray(jax.jit(one)(key, self.state))
+        keys = jax.random.split(key, self.num_runs)
+        return np.asarray(jax.jit(jax.vmap(one))(keys, self.state))
+
+    def __repr__(self) -> str:
+        ret = self.eval_returns
+        mean = float(np.mean(ret)) if ret.size else math.nan
+        return (f"Result({self.config.get('algo')} on {self.config.get('env')}, "
+                f"{self.num_runs} run(s), eval return {mean:.2f}, "
+                f"{self.timing['env_steps_per_s']:,.0f} env steps/s)")
+
+
+def run_keys(seed: int, num_seeds: int, num_configs: int = 1) -> PRNGKey:
+    """The keys of ``num_configs x num_seeds`` runs: run ``c * num_seeds + i`` uses
+    ``jax.random.key(seed + i)``, ``[runs]``."""
+    seeds = np.tile(np.arange(int(seed), int(seed) + int(num_seeds)), int(num_configs))
+    return jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
+
+
+def train(env: EnvArg = "CartPole-v1", algo: AlgoArg = "ppo", *, seed: int = 0,
+          num_seeds: int = 1, sweep: Mapping[str, list[float]] | None = None,
+          callback: Callable[[Progress], None] | None = None,
+          env_options: Mapping[str, Any] | None = None, num_chunks: int = 20,
+          **settings: Any) -> Result:
+    """Train ``algo`` on ``env``: validate, compile once, run, evaluate.
+
+    Args:
+        env: a registered environment name or an ``(env, params)`` pair.
+        algo: a registered algorithm name or an ``AlgoSpec``.
+        seed: the first seed; run ``i`` uses ``jax.random.key(seed + i)``.
+        num_seeds: seeds run at once under ``vmap`` (per configuration).
+        sweep: ``{hyperparameter: [values]}``: a grid of numeric hyperparameters, every
+            configuration with ``num_seeds`` seeds, all in one compiled call.
+        callback: called with ``Progress`` before compiling and between compiled chunks
+            (``pgjax.callbacks.ProgressBar()`` shows a bar); ``None`` runs in one chunk.
+        env_options: options for ``pgjax.make`` with a registered name.
+        num_chunks: about how many chunks to report progress after.
+        **settings: learner, hyperparameter and loop settings by name (``pgjax algos
+            NAME``); ``total_steps`` is the budget of environment steps.
+
+    Returns:
+        A ``Result``.
+
+    Raises:
+        ValueError: for any bad setting, before anything is compiled.
+    """
+    if isinstance(num_seeds, bool) or not isinstance(num_seeds, int | np.integer) \
+            or num_seeds < 1:
+        raise ValueError(f"num_seeds={num_seeds!r} is not allowed: a positive integer")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} is not allowed: a non-negative integer")
+    built = build(env, algo, env_options, **settings)
+    hparams = built.hparams
+    combos: list[dict[str, float]] = [{}]
+    sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
+    if sweep_values:
+        hparams, combos = sweep_grid(hparams, sweep_values, num_seeds)
+    num_runs = len(combos) * int(num_seeds)
+    built.trainer.check(built.hparams, num_runs)
+    batched = num_runs > 1 or bool(sweep_values)
+    if batched:
+        program: Trainer | BatchedTrainer = BatchedTrainer(
+            built.trainer, num_runs, 0 if sweep_values else None)
+        key: PRNGKey = run_keys(seed, num_seeds, len(combos))
+    else:
+        program, key = built.trainer, jax.random.key(int(seed))
+    out, timing = drive(program, key, hparams, callback, num_chunks)
+    config = run_config(built.env_name or built.trainer.env.name, built.algo_name, seed,
+                        num_seeds, sweep_values, built.env_options, built.settings)
+    return Result(out, timing, built, hparams, config, combos, num_runs, batched)
+
+
+def run_config(env: str, algo: str, seed: int, num_seeds: int,
+               sweep: Mapping[str, list[float]] | None, env_options: Mapping[str, Any] | None,
+               settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of ``pgjax.train`` that reproduce a run (``Result.config``)."""
+    return {"env": env, "algo": algo, "seed": int(seed), "num_seeds": int(num_seeds),
+            "sweep": dict(sweep) if sweep else None,
+            "env_options": dict(env_options) if env_options else None, **settings}
+
+
+def settings_of_algo(algo: AlgoArg, env: str | None = None) -> dict[str, Any]:
+    """The default value of every setting of ``algo`` on ``env`` (the per-environment
+    defaults applied), for listings."""
+    spec, _ = _resolve_algo(algo)
+    config, hparams, loop = apply_settings(spec, env_defaults(spec, env))
+    return used_settings(config, hparams, loop)
+
+
+__all__ = ["Result", "make_trainer", "run_config", "run_keys", "settings_of_algo", "train"]
+

@@ -1,0 +1,551 @@
+"""The one training loop, its batched form over runs, and the chunked driver.
+
+``Trainer`` holds the pure pieces of one run: ``init(key, hparams)``, ``run(carry, hparams,
+n)`` (``n`` iterations in one ``lax.scan``), ``finish(carry)`` (the final evaluation), and
+``trainer(key, hparams)``, the whole run as one pure function that ``jax.jit`` compiles once
+and ``jax.vmap`` batches::
+
+    trainer, hparams = pgjax.make_trainer("CartPole-v1", "ppo")
+    out = jax.jit(trainer)(jax.random.key(0), hparams)                          # one run
+    keys = jax.vmap(jax.random.key)(jnp.arange(8))
+    outs = jax.jit(jax.vmap(trainer, in_axes=(0, None)))(keys, hparams)          # 8 seeds
+
+``BatchedTrainer`` runs several runs (seeds, or one configuration per run) as a leading
+axis, and the unbatched path when there is one run. ``drive`` runs either in compiled
+chunks, reporting progress between them; it knows nothing about seeds. Results equal those
+of a single call, because iteration ``i`` always draws its randomness from
+``fold_in(run_key, i)``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.envs.core import Environment
+from pgjax.envs.spaces import Discrete
+from pgjax.ops import masked_mean
+from pgjax.rollout import (
+    RolloutCarry,
+    reset_batch,
+    rollout_episodes,
+    rollout_stream,
+    run_episodes,
+    summarize_episodes,
+    training_env,
+)
+from pgjax.settings import check_fields, setting
+from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape
+
+_EVAL_STREAM = 2**31 - 1  # fold_in index of the evaluation key, never an iteration
+STREAM_STEPS = 128  # default rollout length of streaming learners
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Static settings of a training run (shapes and loop lengths)."""
+
+    num_envs: int = setting(16, "parallel environments per rollout", low=1)
+    num_steps: int | None = setting(None, "rollout length T (none: the time limit for "
+                                    "whole-episode learners, 128 for streaming ones)", low=1)
+    total_steps: int = setting(500_000, "budget of environment steps; the iteration count "
+                               "is rounded up to whole rollouts", low=1)
+    eval_episodes: int = setting(20, "episodes of the final evaluation (0 to skip)", low=0)
+    eval_deterministic: bool = setting(True, "evaluate the greedy policy (the mode); false "
+                                       "samples actions")
+    eval_max_steps: int | None = setting(None, "cut of evaluation episodes (none: the time "
+                                         "limit or the rollout length)", low=1)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+def rollout_length(config: TrainConfig, episode_mode: bool,
+                   max_episode_steps: int | None = None) -> int:
+    """The rollout length ``T`` a run uses: ``config.num_steps`` if set, else the time
+    limit in episode mode (whole episodes) and ``STREAM_STEPS`` in stream mode."""
+    if config.num_steps is not None:
+        return int(config.num_steps)
+    if episode_mode and max_episode_steps is not None:
+        return int(max_episode_steps)
+    return STREAM_STEPS
+
+
+def run_shape(config: TrainConfig, episode_mode: bool, max_episode_steps: int | None
+              ) -> RunShape:
+    """The ``RunShape`` of a run: ``ceil(total_steps / (num_envs * T))`` iterations, so a
+    run takes at least ``total_steps`` environment steps (500,000 at 4 x 128 is 977
+    iterations, 500,224 steps)."""
+    num_steps = rollout_length(config, episode_mode, max_episode_steps)
+    per_iteration = int(config.num_envs) * num_steps
+    return RunShape(int(config.num_envs), num_steps,
+                    -(-int(config.total_steps) // per_iteration))
+
+
+class TrainCarry(NamedTuple):
+    """The state of a run between iterations."""
+
+    learner_state: Any
+    rollout: RolloutCarry
+    iteration: Array
+    env_steps: Array
+    key: PRNGKey
+
+
+class TrainOutput(NamedTuple):
+    """What a run returns: the final learner state, stacked metrics and evaluation.
+
+    Attributes:
+        state: final learner state.
+        metrics: dict of ``[num_iterations]`` arrays (leading run axes under vmap).
+        eval_returns: ``[eval_episodes]`` returns of the final evaluation.
+    """
+
+    state: Any
+    metrics: Metrics
+    eval_returns: Array
+
+
+class Progress(NamedTuple):
+    """What progress callbacks receive.
+
+    ``phase`` is ``"compile"`` once, before compiling starts (``iteration`` 0), then
+    ``"train"`` after each compiled chunk. ``recent_return`` is the mean training return
+    (sampled actions) of the episodes that ended in the last chunk, over all runs (NaN if
+    none ended); ``env_steps`` counts steps of all runs.
+    """
+
+    iteration: int
+    num_iterations: int
+    env_steps: int
+    recent_return: float
+    elapsed_s: float
+    steps_per_s: float
+    eta_s: float
+    compile_s: float
+    phase: str = "train"
+
+
+class Trainer:
+    """One training run's pure pieces; built by ``pgjax.make_trainer``.
+
+    Attributes:
+        env, env_params, learner, config: what the run trains.
+        shape: the ``RunShape`` the learner was built with.
+        settings: every setting's value (learner, hyperparameters, loop), as
+            ``make_trainer`` resolved them.
+        num_envs, num_steps, num_iterations, steps_per_iteration: the same, spelled out.
+    """
+
+    def __init__(self, env: Environment, env_params: Any, learner: Learner,
+                 config: TrainConfig, shape: RunShape):
+        self.env = env
+        self.env_params = env_params
+        self.learner = learner
+        self.config = config
+        self.shape = shape
+        self.episode_mode = learner.rollout_mode == "episodes"
+        self.num_envs = int(shape.num_envs)
+        self.num_steps = int(shape.num_steps)
+        self.num_iterations = int(shape.num_iterations)
+        self.steps_per_iteration = self.num_envs * self.num_steps
+        self.eval_max_steps = int(
+            config.eval_max_steps or env.max_episode_steps or self.num_steps
+        )
+        self._wrapped = training_env(env, self.episode_mode)
+        self.settings: dict[str, Any] = {}  # every setting's value, set by make_trainer
+
+    # -- pure pieces -------------------------------------------------------------------
+    def init(self, key: PRNGKey, hparams: Any, env_params: Any = None) -> TrainCarry:
+        """Initial carry: learner state, reset environments, iteration 0."""
+        params = self.env_params if env_params is None else env_params
+        k_learner, k_env, k_run = jax.random.split(key, 3)
+        return TrainCarry(
+            learner_state=self.learner.init(k_learner, hparams),
+            rollout=reset_batch(k_env, self._wrapped, params, self.num_envs),
+            iteration=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.float32),
+            key=k_run,
+        )
+
+    def iterate(self, carry: TrainCarry, hparams: Any, env_params: Any = None
+                ) -> tuple[TrainCarry, Metrics]:
+        """One iteration: a rollout and a learner update."""
+        params = self.env_params if env_params is None else env_params
+        key = jax.random.fold_in(carry.key, carry.iteration)
+        k_reset, k_roll, k_update = jax.random.split(key, 3)
+        state = carry.learner_state
+
+        def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+            return self.learner.act(k, state, obs)  # type: ignore[no-any-return]
+
+        if self.episode_mode:
+            rc = reset_batch(k_reset, self._wrapped, params, self.num_envs)
+            rc, batch = rollout_episodes(k_roll, self._wrapped, params, act_fn, rc,
+                                         self.num_steps)
+        else:
+            rc, batch = rollout_stream(k_roll, self._wrapped, params, act_fn, carry.rollout,
+                                       self.num_steps)
+        state, learner_metrics = self.learner.update(state, batch, k_update, hparams)
+        summary = summarize_episodes(batch.episode)
+        env_steps = carry.env_steps + jnp.sum(batch.valid).astype(jnp.float32)
+        metrics = dict(learner_metrics)
+        metrics.update(
+            episode_return=summary.mean_return,
+            episode_length=summary.mean_length,
+            num_episodes=summary.num_episodes,
+            env_steps=env_steps,
+        )
+        for name, value in batch.info.items():
+            metrics[f"info/{name}"] = masked_mean(jnp.asarray(value, jnp.float32), batch.valid)
+        new = TrainCarry(state, rc, carry.iteration + 1, env_steps, carry.key)
+        return new, metrics
+
+    def run(self, carry: TrainCarry, hparams: Any, num_iterations: int,
+            env_params: Any = None) -> tuple[TrainCarry, Metrics]:
+        """``num_iterations`` iterations in one ``lax.scan``; metrics stacked ``[n]``."""
+
+        def body(c: TrainCarry, _: None) -> tuple[TrainCarry, Metrics]:
+            return self.iterate(c, hparams, env_params)
+
+        return jax.lax.scan(body, carry, None, num_iterations)  # type: ignore[no-any-return]
+
+    def evaluate(self, key: PRNGKey, learner_state: Any, env_params: Any = None,
+                 num_episodes: int | None = None, deterministic: bool | None = None) -> Array:
+        """Returns ``[N]`` of ``N`` evaluation episodes of the learner's policy."""
+        params = self.env_params if env_params is None else env_params
+        n = int(num_episodes if num_episodes is not None else self.config.eval_episodes)
+        det = self.config.eval_deterministic if deterministic is None else deterministic
+
+        def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+            return self.learner.act(k, learner_state, obs, det)  # type: ignore[no-any-return]
+
+        returns, _ = run_episodes(key, self.env, params, act_fn, n, self.eval_max_steps)
+        return returns
+
+    def finish(self, carry: TrainCarry, env_params: Any = None) -> Array:
+        """Final evaluation of a carry (``[eval_episodes]`` returns, empty if disabled)."""
+        if self.config.eval_episodes <= 0:
+            return jnp.zeros((0,), jnp.float32)
+        k_eval = jax.random.fold_in(carry.key, _EVAL_STREAM)
+        return self.evaluate(k_eval, carry.learner_state, env_params)
+
+    def __call__(self, key: PRNGKey, hparams: Any, env_params: Any = None) -> TrainOutput:
+        """The whole run: ``init``, ``num_iterations`` iterations, final evaluation.
+
+        Args:
+            key: the run's PRNG key (``jax.random.key(seed)``).
+            hparams: the learner's hyperparameters (validated when they were built).
+            env_params: environment params to use instead of the trainer's.
+
+        Returns:
+            ``TrainOutput`` with ``[num_iterations]`` metrics.
+        """
+        carry = self.init(key, hparams, env_params)
+        carry, metrics = self.run(carry, hparams, self.num_iterations, env_params)
+        return TrainOutput(carry.learner_state, metrics, self.finish(carry, env_params))
+
+    # -- checks before compiling ---------------------------------------------------------
+    def check(self, hparams: Any, num_runs: int = 1) -> None:
+        """Raise ``ValueError`` before compiling if the learner does not fit the
+        environment (spaces, observation and action shapes) or the run cannot fit in
+        memory. Traces the learner's ``init`` and ``act`` abstractly (no compilation)."""
+        check_learner(self.env, self.learner, hparams)
+        check_memory(self, num_runs)
+
+
+def check_learner(env: Environment, learner: Learner, hparams: Any) -> None:
+    """Raise ``ValueError`` if ``learner`` was built for other spaces than ``env``'s, or
+    its ``act`` fails on (or returns actions that do not fit) the environment's spaces."""
+    spec = env.spec
+    if learner.spec is not None:
+        for which in ("observation_space", "action_space"):
+            mine, theirs = getattr(learner.spec, which), getattr(spec, which)
+            if mine != theirs:
+                raise ValueError(f"the learner was built for the {which.replace('_', ' ')} "
+                                 f"{mine} but {env.name} has {theirs}")
+    obs = jax.ShapeDtypeStruct((2,) + tuple(spec.observation_space.shape),
+                               spec.observation_space.dtype)
+    try:
+        state = jax.eval_shape(learner.init, jax.random.key(0), hparams)
+        action, _ = jax.eval_shape(lambda s, o: learner.act(jax.random.key(0), s, o),
+                                   state, obs)
+    except Exception as exc:
+        raise ValueError(
+            f"the learner cannot act on {env.name}'s observations (shape "
+            f"{tuple(spec.observation_space.shape)}, {spec.observation_space.dtype}): "
+            f"{type(exc).__name__}: {exc}") from exc
+    want = (2,) + tuple(spec.action_space.shape)
+    discrete = isinstance(spec.action_space, Discrete)
+    if tuple(action.shape) != want or discrete != jnp.issubdtype(action.dtype, jnp.integer):
+        raise ValueError(f"the learner's actions have shape {tuple(action.shape[1:])} and "
+                         f"dtype {action.dtype}; {env.name}'s action space "
+                         f"{spec.action_space} needs shape {want[1:]}"
+                         f"{' integers' if discrete else ' floats'}")
+    if discrete and learner.distribution is not None:
+        dist = jax.eval_shape(learner.distribution, state, obs)
+        logits = getattr(dist, "logits", None)
+        n = spec.action_space.n  # type: ignore[union-attr]
+        if logits is not None and logits.shape[-1] != n:
+            raise ValueError(f"the learner's policy has {logits.shape[-1]} actions but "
+                             f"{env.name} has {n}")
+
+
+def machine_memory_bytes() -> int:
+    """Physical memory of this machine (``os.sysconf``; 0 where unknown)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def rollout_bytes(trainer: Trainer, num_runs: int = 1) -> int:
+    """Estimated bytes of the rollout buffers of ``num_runs`` runs: the ``[T, B]``
+    transitions (observation, final observation, action, reward, flags, log-probability)
+    and the environment states, held about three times (the buffer, its flattened copy
+    and the update's working set)."""
+    spec = trainer.env.spec
+
+    def nbytes(space: Any) -> int:
+        return int(np.prod(space.shape, dtype=np.int64)) * np.dtype(space.dtype).itemsize
+
+    per_step = 2 * nbytes(spec.observation_space) + nbytes(spec.action_space) + 24
+    state = jax.eval_shape(lambda k: trainer.env.reset(k, trainer.env_params),
+                           jax.random.key(0))
+    state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
+    steps = trainer.num_envs * trainer.num_steps
+    return int(num_runs) * (3 * steps * per_step + 2 * trainer.num_envs * state_bytes)
+
+
+def check_memory(trainer: Trainer, num_runs: int = 1) -> None:
+    """Raise ``ValueError`` if ``rollout_bytes`` exceeds this machine's memory."""
+    need = rollout_bytes(trainer, num_runs)
+    have = machine_memory_bytes()
+    if have and need > have:
+        raise ValueError(
+            f"the rollout of {num_runs} run(s) x num_envs={trainer.num_envs} x "
+            f"num_steps={trainer.num_steps} needs about {need / 2**30:.1f} GiB "
+            f"({need:,} bytes), more than this machine's {have / 2**30:.1f} GiB of memory; "
+            "lower num_envs, num_steps or the number of runs")
+
+
+class BatchedTrainer:
+    """``num_runs`` runs of a ``Trainer`` as a leading axis (``vmap``); one run unbatched.
+
+    ``init(keys[R], hparams)``, ``run(carry, hparams, n)`` and ``finish(carry)`` have the
+    ``Trainer``'s meaning with a leading run axis. With ``hparams_axis=0`` the
+    hyperparameters have a leading axis of ``R`` (one configuration per run), otherwise
+    they are shared. With ``num_runs == 1`` the run is computed unbatched (vmap over one
+    run is the same computation, but XLA's batched kernels for a batch of one are slower,
+    about 15% for PPO on CPU) and ``finalize`` adds the run axis to the outputs.
+    """
+
+    def __init__(self, trainer: Trainer, num_runs: int, hparams_axis: int | None = None):
+        if int(num_runs) < 1:
+            raise ValueError(f"num_runs={num_runs!r} is not allowed: at least 1 run")
+        self.trainer = trainer
+        self.num_runs = int(num_runs)
+        self.hparams_axis = hparams_axis
+        self.num_iterations = trainer.num_iterations
+        self.steps_per_iteration = trainer.steps_per_iteration
+        self.time_axis = 0 if self.num_runs == 1 else 1
+
+    def _one(self, hparams: Any) -> Any:
+        if self.hparams_axis is None:
+            return hparams
+        return jax.tree.map(lambda x: x[0], hparams)
+
+    def init(self, keys: PRNGKey, hparams: Any) -> TrainCarry:
+        if self.num_runs == 1:
+            return self.trainer.init(keys[0], self._one(hparams))
+        return jax.vmap(self.trainer.init, in_axes=(0, self.hparams_axis))(  # type: ignore
+            keys, hparams)
+
+    def run(self, carry: TrainCarry, hparams: Any, num_iterations: int
+            ) -> tuple[TrainCarry, Metrics]:
+        if self.num_runs == 1:
+            return self.trainer.run(carry, self._one(hparams), num_iterations)
+        return jax.vmap(lambda c, h: self.trainer.run(c, h, num_iterations),  # type: ignore
+                        in_axes=(0, self.hparams_axis))(carry, hparams)
+
+    def finish(self, carry: TrainCarry) -> Array:
+        if self.num_runs == 1:
+            return self.trainer.finish(carry)
+        return jax.vmap(self.trainer.finish)(carry)  # type: ignore[no-any-return]
+
+    def finalize(self, out: TrainOutput) -> TrainOutput:
+        """The outputs with the leading run axis."""
+        if self.num_runs == 1:
+            return jax.tree.map(lambda x: jnp.asarray(x)[None], out)  # type: ignore
+        return out
+
+
+def chunk_length(num_iterations: int, num_chunks: int) -> int:
+    """The divisor of ``num_iterations`` closest below ``num_iterations / num_chunks``."""
+    target = max(1, num_iterations // max(1, num_chunks))
+    for length in range(target, 0, -1):
+        if num_iterations % length == 0:
+            return length
+    return 1
+
+
+class Timing(NamedTuple):
+    """Timing of a driven run: compile and run seconds, environment steps of all runs."""
+
+    compile_s: float
+    run_s: float
+    env_steps: float
+    env_steps_per_s: float
+
+
+def drive(
+    program: Trainer | BatchedTrainer,
+    key: PRNGKey,
+    hparams: Any,
+    callback: Callable[[Progress], None] | None = None,
+    num_chunks: int = 20,
+) -> tuple[TrainOutput, Timing]:
+    """Run a trainer in compiled chunks, reporting progress between them.
+
+    The chunks are one compiled ``run`` of ``chunk_length(num_iterations, num_chunks)``
+    iterations each (one chunk when there is no callback), so the results equal one call
+    of the whole run.
+
+    Args:
+        program: a ``Trainer`` (``key`` is one key) or a ``BatchedTrainer`` (``key`` is
+            ``[R]`` keys).
+        key: PRNG key(s).
+        hparams: the hyperparameters as ``program.init`` takes them.
+        callback: called with a ``Progress`` before compiling and after each chunk; a
+            callback with a ``close()`` method is closed when the run ends or fails.
+        num_chunks: about how many chunks (and progress reports) to use.
+
+    Returns:
+        ``(TrainOutput, Timing)``; the output's metrics are concatenated over the chunks.
+    """
+    try:
+        return _drive(program, key, hparams, callback, num_chunks)
+    finally:
+        close = getattr(callback, "close", None)
+        if callable(close):  # a progress bar stops its compile ticker, even on errors
+            close()
+
+
+def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
+           callback: Callable[[Progress], None] | None, num_chunks: int
+           ) -> tuple[TrainOutput, Timing]:
+    num_iterations = program.num_iterations
+    chunk = chunk_length(num_iterations, num_chunks) if callback else num_iterations
+    time_axis = getattr(program, "time_axis", 0)
+    t0 = time.perf_counter()
+    if callback is not None:
+        callback(Progress(0, num_iterations, 0, math.nan, 0.0, 0.0, math.nan, 0.0, "compile"))
+    # The initial state is ready before the chunks are compiled and dispatched, so
+    # compile_s is compile time and no chunk waits on the pool for its inputs.
+    carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
+    compiled = jax.jit(lambda c, h: program.run(c, h, chunk)).lower(carry, hparams).compile()
+    compile_s = time.perf_counter() - t0
+    chunks: list[Metrics] = []
+    start = time.perf_counter()
+    done = 0
+    while done < num_iterations:
+        carry, metrics = compiled(carry, hparams)
+        done += chunk
+        chunks.append(metrics)
+        if callback is not None:
+            returns = np.asarray(metrics["episode_return"])
+            steps = float(np.sum(np.asarray(carry.env_steps)))
+            elapsed = time.perf_counter() - start
+            recent = float(np.nanmean(returns)) if np.isfinite(returns).any() else math.nan
+            callback(Progress(
+                iteration=done, num_iterations=num_iterations, env_steps=int(steps),
+                recent_return=recent, elapsed_s=elapsed,
+                steps_per_s=steps / max(elapsed, 1e-9),
+                eta_s=elapsed / done * (num_iterations - done), compile_s=compile_s,
+            ))
+    jax.block_until_ready(carry)
+    run_s = time.perf_counter() - start
+    metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=time_axis), *chunks)
+    eval_returns = jax.jit(program.finish)(carry)
+    total = float(np.sum(np.asarray(carry.env_steps)))
+    out = TrainOutput(carry.learner_state, metrics, eval_returns)
+    if isinstance(program, BatchedTrainer):
+        out = program.finalize(out)
+    return out, Timing(compile_s, run_s, total, total / max(run_s, 1e-9))
+
+
+def broadcast_hparams(hparams: Any, num_runs: int) -> Any:
+    """Give every leaf of ``hparams`` a leading axis of ``num_runs`` (for ``in_axes=0``).
+
+    Scalar leaves are repeated; leaves that already have a leading axis of ``num_runs``
+    (the swept values) are kept. ``ValueError`` for any other shape.
+    """
+
+    def fix(x: Any) -> Array:
+        arr = jnp.asarray(x)
+        if arr.ndim == 0:
+            return jnp.broadcast_to(arr, (num_runs,))
+        if arr.shape[0] != num_runs:
+            raise ValueError(
+                f"hyperparameter values of shape {arr.shape} do not match {num_runs} runs"
+            )
+        return arr
+
+    return jax.tree.map(fix, hparams)
+
+
+def sweep_grid(
+    hparams: Any, values: dict[str, list[float]], num_seeds: int = 1
+) -> tuple[Any, list[dict[str, float]]]:
+    """Stack hyperparameters for a grid sweep: every combination, ``num_seeds`` runs each.
+
+    Args:
+        hparams: the base hyperparameters (a pytree dataclass).
+        values: ``{field: [v1, v2, ...]}``; only numeric hyperparameter fields can be swept
+            (settings that change shapes live in the static configs).
+        num_seeds: runs per combination.
+
+    Returns:
+        ``(stacked, combos)``: hyperparameters with a leading axis of
+        ``len(combos) * num_seeds`` runs (run ``i`` uses ``combos[i // num_seeds]``), and the
+        list of combinations.
+
+    Raises:
+        ValueError: for a field that is not a hyperparameter, an empty list, or a value
+            outside the field's range.
+    """
+    import dataclasses
+    import itertools
+
+    fields = [f.name for f in dataclasses.fields(hparams)]
+    for name, vals in values.items():
+        if name not in fields:
+            raise ValueError(
+                f"cannot sweep {name!r}: only numeric hyperparameters can be vmapped "
+                f"({', '.join(fields)}); settings that change shapes or loop lengths "
+                "(num_envs, num_steps, network sizes) need separate runs"
+            )
+        if not vals:
+            raise ValueError(f"sweep over {name!r} has no values")
+    if int(num_seeds) < 1:
+        raise ValueError(f"num_seeds={num_seeds!r} is not allowed: at least 1 seed")
+    names = list(values)
+    combos = [dict(zip(names, combo, strict=True))
+              for combo in itertools.product(*(values[n] for n in names))]
+    for combo in combos:  # each value checked against its declared range
+        hparams.replace(**combo)
+    num_runs = len(combos) * int(num_seeds)
+    stacked = broadcast_hparams(hparams, num_runs)
+    updates = {
+        n: jnp.repeat(jnp.asarray([c[n] for c in combos], jnp.float32), int(num_seeds))
+        for n in names
+    }
+    return stacked.replace(**updates), combos
