@@ -70,17 +70,21 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
     return one_step
 
 
-def _step_inputs(key: PRNGKey, env: Environment, env_params: Any, num_steps: int,
-                 num_envs: int, predraw: bool) -> tuple[PRNGKey, PRNGKey, Any]:
-    # All keys of the rollout in one batched split, and what the environment draws ahead
-    # in one batched call: on CPU each small threefry call costs microseconds, more than a
-    # CartPole step.
+def _step_inputs(key: PRNGKey, env: Environment, env_params: Any, carry: RolloutCarry,
+                 num_steps: int, predraw: bool) -> tuple[Any, Array]:
+    """The per-step inputs ``(act_keys[T], env_keys[T, B], predrawn)`` and ``alive[B]``.
+
+    All keys of the rollout come from one batched split, and what the environment draws
+    ahead from one batched call: on CPU each small threefry call costs microseconds, more
+    than a CartPole step.
+    """
+    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
     keys = jax.random.split(key, (num_steps, num_envs + 1))
     act_keys, env_keys = keys[:, 0], keys[:, 1:]
     predrawn = None
     if predraw:
         env_keys, predrawn = env.predraw(env_keys, env_params)
-    return act_keys, env_keys, predrawn
+    return (act_keys, env_keys, predrawn), jnp.ones((num_envs,), bool)
 
 
 def rollout_stream(
@@ -107,10 +111,8 @@ def rollout_stream(
     Returns:
         The new carry and a ``Transition`` with leaves ``[T, B, ...]``.
     """
-    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
-    xs = _step_inputs(key, env, env_params, num_steps, num_envs, predraw=True)
+    xs, alive0 = _step_inputs(key, env, env_params, carry, num_steps, predraw=True)
     one_step = _step_fn(env, env_params, act_fn, episode_mode=False)
-    alive0 = jnp.ones((num_envs,), bool)
 
     def scan_step(c: RolloutCarry, step_xs: Any) -> tuple[RolloutCarry, Transition]:
         c, _, trans = one_step(c, alive0, step_xs)
@@ -141,10 +143,8 @@ def rollout_episodes(
     Returns:
         The carry after the last step run and a ``Transition`` with leaves ``[T, B, ...]``.
     """
-    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
-    xs = _step_inputs(key, env, env_params, num_steps, num_envs, predraw=False)
+    xs, alive0 = _step_inputs(key, env, env_params, carry, num_steps, predraw=False)
     one_step = _step_fn(env, env_params, act_fn, episode_mode=True)
-    alive0 = jnp.ones((num_envs,), bool)
 
     def scan_step(state: tuple[RolloutCarry, Array], step_xs: Any
                   ) -> tuple[tuple[RolloutCarry, Array], Transition]:

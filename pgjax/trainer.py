@@ -210,13 +210,31 @@ class Trainer:
         return new, metrics
 
     def run(self, carry: TrainCarry, hparams: Any, num_iterations: int,
-            env_params: Any = None) -> tuple[TrainCarry, Metrics]:
-        """``num_iterations`` iterations in one ``lax.scan``; metrics stacked ``[n]``."""
+            env_params: Any = None, start: Array | None = None, limit: int | None = None
+            ) -> tuple[TrainCarry, Metrics]:
+        """``num_iterations`` iterations in one ``lax.scan``; metrics stacked ``[n]``.
+
+        With ``start`` (the index of this chunk's first iteration, an unbatched scalar)
+        and ``limit``, iterations from ``limit`` on leave the carry unchanged and give
+        zero metrics: the driver's last chunk when the run does not divide into equal
+        chunks (one compiled chunk serves them all).
+        """
 
         def body(c: TrainCarry, _: None) -> tuple[TrainCarry, Metrics]:
             return self.iterate(c, hparams, env_params)
 
-        return jax.lax.scan(body, carry, None, num_iterations)  # type: ignore[no-any-return]
+        if start is None or limit is None:
+            return jax.lax.scan(body, carry, None, num_iterations)  # type: ignore
+
+        example = jax.eval_shape(body, carry, None)[1]
+
+        def masked(c: TrainCarry, i: Array) -> tuple[TrainCarry, Metrics]:
+            def skip(c2: TrainCarry) -> tuple[TrainCarry, Metrics]:
+                return c2, jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), example)
+
+            return jax.lax.cond(start + i < limit, lambda c2: body(c2, None), skip, c)
+
+        return jax.lax.scan(masked, carry, jnp.arange(num_iterations))  # type: ignore
 
     def evaluate(self, key: PRNGKey, learner_state: Any, env_params: Any = None,
                  num_episodes: int | None = None, deterministic: bool | None = None) -> Array:
@@ -369,12 +387,15 @@ class BatchedTrainer:
         return jax.vmap(self.trainer.init, in_axes=(0, self.hparams_axis))(  # type: ignore
             keys, hparams)
 
-    def run(self, carry: TrainCarry, hparams: Any, num_iterations: int
+    def run(self, carry: TrainCarry, hparams: Any, num_iterations: int,
+            start: Array | None = None, limit: int | None = None
             ) -> tuple[TrainCarry, Metrics]:
         if self.num_runs == 1:
-            return self.trainer.run(carry, self._one(hparams), num_iterations)
-        return jax.vmap(lambda c, h: self.trainer.run(c, h, num_iterations),  # type: ignore
-                        in_axes=(0, self.hparams_axis))(carry, hparams)
+            return self.trainer.run(carry, self._one(hparams), num_iterations, None, start,
+                                    limit)
+        return jax.vmap(  # type: ignore[no-any-return]
+            lambda c, h: self.trainer.run(c, h, num_iterations, None, start, limit),
+            in_axes=(0, self.hparams_axis))(carry, hparams)
 
     def finish(self, carry: TrainCarry) -> Array:
         if self.num_runs == 1:
@@ -389,12 +410,14 @@ class BatchedTrainer:
 
 
 def chunk_length(num_iterations: int, num_chunks: int) -> int:
-    """The divisor of ``num_iterations`` closest below ``num_iterations / num_chunks``."""
+    """The iterations of one compiled chunk: the divisor of ``num_iterations`` closest below
+    ``num_iterations / num_chunks`` if it is at least half of that, else
+    ``ceil(num_iterations / num_chunks)`` (the last chunk then stops at the run's end)."""
     target = max(1, num_iterations // max(1, num_chunks))
-    for length in range(target, 0, -1):
-        if num_iterations % length == 0:
+    for length in range(target, (target + 1) // 2 - 1, -1):
+        if length > 0 and num_iterations % length == 0:
             return length
-    return 1
+    return -(-num_iterations // max(1, num_chunks))
 
 
 class Timing(NamedTuple):
@@ -451,14 +474,27 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     # The initial state is ready before the chunks are compiled and dispatched, so
     # compile_s is compile time and no chunk waits on the pool for its inputs.
     carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
-    compiled = jax.jit(lambda c, h: program.run(c, h, chunk)).lower(carry, hparams).compile()
+    ragged = num_iterations % chunk != 0
+    if ragged:  # one compiled chunk for all; the last one masks the iterations past the end
+        run_fn: Any = jax.jit(
+            lambda c, h, i0: program.run(c, h, chunk, start=i0, limit=num_iterations))
+        compiled_ragged = run_fn.lower(carry, hparams, jnp.zeros((), jnp.int32)).compile()
+
+        def compiled(c: Any, h: Any) -> Any:
+            return compiled_ragged(c, h, jnp.asarray(done, jnp.int32))
+    else:
+        compiled = jax.jit(lambda c, h: program.run(c, h, chunk)).lower(carry, hparams).compile()
     compile_s = time.perf_counter() - t0
     chunks: list[Metrics] = []
     start = time.perf_counter()
     done = 0
     while done < num_iterations:
         carry, metrics = compiled(carry, hparams)
-        done += chunk
+        if done + chunk > num_iterations:
+            valid = num_iterations - done
+            metrics = jax.tree.map(lambda x, n=valid: jax.lax.slice_in_dim(
+                x, 0, n, axis=time_axis), metrics)
+        done = min(done + chunk, num_iterations)
         chunks.append(metrics)
         if callback is not None:
             returns = np.asarray(metrics["episode_return"])
