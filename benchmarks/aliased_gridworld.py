@@ -20,20 +20,23 @@ from _common import parse_args, write_rows  # noqa: E402
 
 from pgjax import exact  # noqa: E402
 from pgjax.algos import ReinforceConfig, reinforce_policy  # noqa: E402
-from pgjax.callbacks import plot_curves  # noqa: E402
+from pgjax.api import run_keys  # noqa: E402
 from pgjax.reproductions import (  # noqa: E402
     ALIASED_OPTIMAL_LENGTH,
     aliased_hparams,
     aliased_trainer,
     best_deterministic_coverage,
 )
+from pgjax.trainer import BatchedTrainer, drive  # noqa: E402
+from pgjax.writers import plot_curves  # noqa: E402
 
 
 def main() -> None:
     args = parse_args(__doc__.split("\n")[0])
     seeds, iterations = (2, 100) if args.quick else (8, 600)
     trainer = aliased_trainer(iterations, 32)
-    out, timing = trainer.fit(jax.random.key(0), aliased_hparams(), num_seeds=seeds)
+    # seeds 0 .. seeds-1, run i with jax.random.key(i), as pgjax.train(num_seeds=seeds)
+    out, timing = drive(BatchedTrainer(trainer, seeds), run_keys(0, seeds), aliased_hparams())
     env = trainer.env
     model = env.model(trainer.env_params)
     policy = reinforce_policy(env.spec, ReinforceConfig(policy="linear"))
@@ -49,9 +52,9 @@ def main() -> None:
         "task": "AliasedGridworld-v0",
         "config": {"algo": "reinforce_baseline (linear softmax)", "seeds": seeds,
                    "iterations": iterations, "num_envs": 32},
-        "compile_s": timing["compile_s"],
-        "wall_s": timing["run_s"],
-        "env_steps_per_s": timing["env_steps_per_s"],
+        "compile_s": timing.compile_s,
+        "wall_s": timing.run_s,
+        "env_steps_per_s": timing.env_steps_per_s,
         "pi_east_given_grey": p_east,
         "mean_pi_east_given_grey": float(np.mean(p_east)),
         "exact_mean_length": lengths,

@@ -8,14 +8,21 @@ environments (``benchmarks/peers/setup.sh``); a peer that is not installed gets 
 seeds under vmap, the raw CartPole step throughput at 1, 64, 1024 and 16,384 parallel
 environments, and what bounds its speed here (``ceilings``). The single-seed runs of all
 systems are repeated ``--repeats`` times, interleaved, and the median is reported: timings
-on a shared 2-core machine vary by about 10% from run to run.
+on a shared 2-core machine vary by about 10% from run to run. ``--compare-ref GITREF`` also
+times the single-seed run of pgjax at another commit (checked out in a temporary git
+worktree and run with that commit's API, 0.1's Trainer.fit or pgjax.train, in a
+subprocess), interleaved with the current code, and reports both medians and their ratio.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,9 +36,10 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import parse_args, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
-from pgjax.algos import ActorCriticConfig, ActorCriticHParams, build_learner  # noqa: E402
-from pgjax.callbacks import plot_curves  # noqa: E402
-from pgjax.train import TrainConfig  # noqa: E402
+from pgjax.algos import ActorCriticHParams  # noqa: E402
+from pgjax.api import run_keys  # noqa: E402
+from pgjax.trainer import BatchedTrainer, Progress, Trainer, drive  # noqa: E402
+from pgjax.writers import plot_curves  # noqa: E402
 
 PEERS = Path(__file__).parent / "peers"
 SHARED = {
@@ -42,7 +50,84 @@ SHARED = {
 }
 
 
-def pgjax_trainer(cfg: dict) -> tuple[pgjax.Trainer, ActorCriticHParams]:
+def pgjax_settings(cfg: dict) -> dict:
+    """pgjax's settings of the shared configuration: every key but the seed (the network
+    is the PPO default, spelled out as the peers build it)."""
+    return {**{k: v for k, v in cfg.items() if k != "seed"}, "hidden_sizes": (64, 64)}
+
+
+def pgjax_trainer(cfg: dict) -> tuple[Trainer, ActorCriticHParams]:
+    return pgjax.make_trainer("CartPole-v1", "ppo", **pgjax_settings(cfg))
+
+
+def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
+    """One training run (``num_seeds=None``), the batched path with one run (``1``) or
+    ``num_seeds`` seeds under vmap, reporting progress in 50 chunks."""
+    points: list[tuple[float, int, float]] = []
+    per_iteration = cfg["num_envs"] * cfg["num_steps"]
+
+    def on_chunk(p: Progress) -> None:
+        if p.phase == "compile":  # the report before compiling, no curve point
+            return
+        points.append((p.elapsed_s, p.iteration * per_iteration, p.recent_return))
+
+    if num_seeds == 1:
+        # BatchedTrainer with one run computes it unbatched and adds the run axis (vmap
+        # over a batch of one is slower); this row checks that path costs nothing.
+        trainer, hp = pgjax_trainer(cfg)
+        out, timed = drive(BatchedTrainer(trainer, 1), run_keys(cfg["seed"], 1), hp,
+                           on_chunk, num_chunks=50)
+        timing, eval_returns = timed._asdict(), out.eval_returns
+    else:
+        result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], num_seeds=num_seeds or 1,
+                             callback=on_chunk, num_chunks=50, **pgjax_settings(cfg))
+        timing, eval_returns = result.timing, result.eval_returns
+    returns = np.asarray(eval_returns).reshape(num_seeds or 1, -1).mean(axis=1)
+    hit = [t for t, _, r in points if r >= 475]
+    return {
+        "system": "pgjax " + pgjax.__version__,
+        "compile_s": timing["compile_s"], "wall_s": timing["run_s"],
+        "env_steps_per_s": timing["env_steps_per_s"],
+        "time_to_475_s": hit[0] if hit else None,
+        "final_return": float(returns.mean()),
+        "final_return_per_seed": returns.tolist(),
+        "seeds_reaching_475": int(np.sum(returns >= 475)),
+        "curve": points,
+    }
+
+
+# The single-seed run at another commit, as the benchmark ran it there, with that commit's
+# pgjax first on the path: the 0.1 API (build_learner, make_train, Trainer.fit) or the
+# current one (pgjax.train). argv: the shared configuration as JSON, the worktree.
+REF_SCRIPT = """
+import json, sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import pgjax
+
+cfg, root = json.loads(sys.argv[1]), Path(sys.argv[2]).resolve()
+if root not in Path(pgjax.__file__).resolve().parents:
+    raise SystemExit(f"imported {pgjax.__file__}, not the pgjax of {root}")
+points = []
+
+def on_chunk(p):
+    if getattr(p, "phase", "train") != "compile":
+        points.append((p.elapsed_s, p.iteration * per_iteration, p.recent_return))
+
+per_iteration = cfg["num_envs"] * cfg["num_steps"]
+if callable(getattr(pgjax, "train", None)):  # the one-call API
+    settings = {k: v for k, v in cfg.items() if k != "seed"}
+    result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], callback=on_chunk,
+                         num_chunks=50, hidden_sizes=(64, 64), **settings)
+    timing, eval_returns = result.timing, result.eval_returns
+    num_iterations = result.trainer.num_iterations
+else:  # pgjax 0.1
+    from pgjax.algos import ActorCriticConfig, ActorCriticHParams, build_learner
+    from pgjax.train import TrainConfig
+
     env, params = pgjax.make("CartPole-v1")
     loop = TrainConfig(num_envs=cfg["num_envs"], num_steps=cfg["num_steps"],
                        total_steps=cfg["total_steps"], eval_episodes=cfg["eval_episodes"])
@@ -55,30 +140,103 @@ def pgjax_trainer(cfg: dict) -> tuple[pgjax.Trainer, ActorCriticHParams]:
         entropy_coef=cfg["entropy_coef"], value_coef=cfg["value_coef"],
         max_grad_norm=cfg["max_grad_norm"],
     )
-    return pgjax.make_train(env, params, learner, loop), hp
-
-
-def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
-    trainer, hp = pgjax_trainer(cfg)
-    points: list[tuple[float, int, float]] = []
-
-    def on_chunk(p: pgjax.train.Progress) -> None:
-        points.append((p.elapsed_s, p.iteration * trainer.steps_per_iteration, p.recent_return))
-
-    out, timing = trainer.fit(jax.random.key(cfg["seed"]), hp, num_seeds=num_seeds,
+    trainer = pgjax.make_train(env, params, learner, loop)
+    out, timing = trainer.fit(jax.random.key(cfg["seed"]), hp, num_seeds=None,
                               callback=on_chunk, num_chunks=50)
-    returns = np.asarray(out.eval_returns).reshape(num_seeds or 1, -1).mean(axis=1)
-    hit = [t for t, _, r in points if r >= 475]
-    return {
-        "system": "pgjax " + pgjax.__version__,
-        "compile_s": timing["compile_s"], "wall_s": timing["run_s"],
-        "env_steps_per_s": timing["env_steps_per_s"],
-        "time_to_475_s": hit[0] if hit else None,
-        "final_return": float(returns.mean()),
-        "final_return_per_seed": returns.tolist(),
-        "seeds_reaching_475": int(np.sum(returns >= 475)),
-        "curve": points,
-    }
+    eval_returns, num_iterations = out.eval_returns, trainer.num_iterations
+hit = [t for t, _, r in points if r >= 475]
+print(json.dumps({
+    "version": pgjax.__version__, "compile_s": timing["compile_s"],
+    "wall_s": timing["run_s"], "env_steps_per_s": timing["env_steps_per_s"],
+    "env_steps": timing["env_steps"], "num_iterations": num_iterations,
+    "progress_reports": len(points),
+    "time_to_475_s": hit[0] if hit else None,
+    "final_return": float(np.asarray(eval_returns).mean()),
+}))
+"""
+
+
+class RefCheckout:
+    """A detached ``git worktree`` of ``ref`` in a temporary folder, removed on exit."""
+
+    def __init__(self, ref: str):
+        self.ref = ref
+        self.repo = Path(__file__).resolve().parent.parent
+        self.path = Path()
+        self.commit = ""
+
+    def __enter__(self) -> RefCheckout:
+        self.commit = self._git("rev-parse", "--verify", f"{self.ref}^{{commit}}").strip()
+        self.path = Path(tempfile.mkdtemp(prefix="pgjax-ref-"))
+        try:
+            self._git("worktree", "add", "--detach", str(self.path), self.commit)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        subprocess.run(["git", "-C", str(self.repo), "worktree", "remove", "--force",
+                        str(self.path)], capture_output=True, text=True)
+        shutil.rmtree(self.path, ignore_errors=True)
+        subprocess.run(["git", "-C", str(self.repo), "worktree", "prune"],
+                       capture_output=True, text=True)
+
+    def _git(self, *args: str) -> str:
+        proc = subprocess.run(["git", "-C", str(self.repo), *args], capture_output=True,
+                              text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"git {' '.join(args)} failed: {proc.stderr.strip()}")
+        return proc.stdout
+
+    def run(self, cfg: dict) -> dict:
+        """The reference commit's single-seed run of ``cfg``, in a subprocess that imports the
+        worktree's pgjax (``PYTHONPATH``; run from the worktree, so the current checkout
+        is not on the path)."""
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            p for p in (str(self.path), env.get("PYTHONPATH", "")) if p)
+        proc = subprocess.run([sys.executable, "-c", REF_SCRIPT, json.dumps(cfg),
+                               str(self.path)], capture_output=True, text=True,
+                              timeout=3600, cwd=self.path, env=env)
+        if proc.returncode != 0:
+            return {"status": "failed", "reason": proc.stderr[-2000:]}
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def compare_rows(ref: str, commit: str, cfg: dict, current: list[dict], old: list[dict]
+                 ) -> list[dict]:
+    """Rows of the reference commit's and the current single-seed speed (medians of the
+    interleaved runs) and their ratio (current / old; above 1: the current code is
+    faster). Each row gives its iteration count and number of progress reports (compiled
+    chunks), which may differ between the two versions for the same configuration."""
+    task = f"CartPole-v1 PPO (speed vs {ref})"
+    config = {**cfg, "git_ref": ref, "commit": commit}
+    old_row = median_run(old)
+    versions = {r.get("version") for r in old if r.get("version")}
+    old_row.pop("version", None)
+    old_row.setdefault("compile_s", None)
+    old_row.setdefault("wall_s", None)
+    old_row.setdefault("env_steps_per_s", None)
+    old_row.setdefault("final_return", None)
+    old_row["system"] = f"pgjax {'/'.join(sorted(versions)) or '?'} @ {ref} ({commit[:10]})"
+    cur_row = {k: v for k, v in median_run(current).items() if k != "curve"}
+    cur_row["system"] = f"pgjax {pgjax.__version__} (working tree)"
+    trainer, _ = pgjax_trainer(cfg)
+    cur_row["env_steps"] = trainer.num_iterations * trainer.steps_per_iteration
+    cur_row["num_iterations"] = trainer.num_iterations
+    cur_row["progress_reports"] = len(median_run(current).get("curve") or [])
+    ratio = None
+    per_repeat = None
+    if old_row.get("env_steps_per_s"):
+        ratio = cur_row["env_steps_per_s"] / old_row["env_steps_per_s"]
+        per_repeat = [c["env_steps_per_s"] / o["env_steps_per_s"]
+                      for c, o in zip(current, old, strict=True) if o.get("env_steps_per_s")]
+    for row in (old_row, cur_row):
+        row["speed_ratio_current_to_ref"] = ratio
+        row["speed_ratio_per_repeat"] = per_repeat
+    return [{**old_row, "task": task, "config": config},
+            {**cur_row, "task": task, "config": {**config, "code": "working tree"}}]
 
 
 def run_peer(script: str, python: Path, cfg: dict) -> dict:
@@ -104,7 +262,7 @@ def raw_throughput(num_envs: int, num_steps: int) -> dict:
     def run(key: jax.Array) -> jax.Array:
         k_reset, k_run = jax.random.split(key)
         carry = pgjax.rollout.reset_batch(k_reset, wrapped, params, num_envs)
-        _, batch = pgjax.rollout.rollout(k_run, wrapped, params, act, carry, num_steps)
+        _, batch = pgjax.rollout.rollout_stream(k_run, wrapped, params, act, carry, num_steps)
         # depend on every step, so the compiler cannot fold the dynamics away
         return batch.reward.sum() + batch.obs[..., 2].sum()
 
@@ -159,15 +317,16 @@ def ceilings(cfg: dict) -> list[dict]:
     n = CEILING_ITERS
 
     def act(k, o):
-        return trainer.learner.act(state, o, k)
+        return trainer.learner.act(k, state, o)
 
     def rollouts(c):
         def body(rc, k):
-            rc, b = pgjax.rollout.rollout(k, wrapped, params, act, rc, trainer.num_steps)
+            rc, b = pgjax.rollout.rollout_stream(k, wrapped, params, act, rc,
+                                                 trainer.num_steps)
             return rc, b.obs.sum() + b.log_prob.sum()
         return jax.lax.scan(body, c.rollout, jax.random.split(c.key, n))[1].sum()
 
-    _, batch = jax.jit(lambda c: pgjax.rollout.rollout(
+    _, batch = jax.jit(lambda c: pgjax.rollout.rollout_stream(
         c.key, wrapped, params, act, c.rollout, trainer.num_steps))(carry)
 
     def updates(c, b):
@@ -229,11 +388,42 @@ def median_run(runs: list[dict]) -> dict:
     return row
 
 
+def interleaved_runs(cfg: dict, repeats: int, quick: bool, peers: dict, runs: dict,
+                     checkout: RefCheckout | None) -> None:
+    """The single-seed runs, appended to ``runs``. They are interleaved (pgjax, sb3, rejax,
+    the reference commit, pgjax, ...) so that a slow spell of a shared machine falls on every
+    system alike."""
+    for i in range(repeats):
+        pg = run_pgjax(cfg, None)
+        runs["pgjax"].append(pg)
+        print(f"[{i + 1}/{repeats}] pgjax: {pg['env_steps_per_s']:,.0f} steps/s, compile "
+              f"{pg['compile_s']:.1f}s, greedy {pg['final_return']:.1f}, time to 475 "
+              f"{pg['time_to_475_s']}")
+        for name, (script, python) in peers.items():
+            if quick:  # smoke runs check pgjax's rows only
+                row = {"status": "skipped", "reason": "--quick"}
+            else:
+                row = run_peer(script, python, cfg)
+            runs[name].append(row)
+            print(f"[{i + 1}/{repeats}] {name}: {row.get('status', 'ok')} "
+                  f"{row.get('env_steps_per_s')}")
+        if checkout is not None:
+            row = checkout.run(cfg)
+            runs["ref"].append(row)
+            print(f"[{i + 1}/{repeats}] pgjax @ {checkout.ref}: {row.get('status', 'ok')} "
+                  f"{row.get('env_steps_per_s')}" + (f"\n{row['reason']}" if "reason" in row
+                                                     else ""))
+
+
 def main() -> None:
     def extra(parser):
         parser.add_argument("--repeats", type=int, default=3,
                             help="timed runs of each system, interleaved; the median is "
                                  "reported (1 with --quick)")
+        parser.add_argument("--compare-ref", metavar="GITREF", default=None,
+                            help="also time the single-seed run of pgjax at this git commit "
+                                 "(a temporary worktree, run with that commit's API), "
+                                 "interleaved with the current code")
 
     args = parse_args(__doc__.split("\n")[0], extra)
     cfg = dict(SHARED)
@@ -243,23 +433,13 @@ def main() -> None:
     task = "CartPole-v1 PPO"
     peers = {"sb3": ("sb3_cartpole.py", PEERS / ".venv-sb3" / "bin" / "python"),
              "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python")}
-    runs: dict[str, list[dict]] = {"pgjax": [], **{name: [] for name in peers}}
-    # Runs are interleaved (pgjax, sb3, rejax, pgjax, ...) so that a slow spell of a shared
-    # machine falls on every system alike.
-    for i in range(repeats):
-        pg = run_pgjax(cfg, None)
-        runs["pgjax"].append(pg)
-        print(f"[{i + 1}/{repeats}] pgjax: {pg['env_steps_per_s']:,.0f} steps/s, compile "
-              f"{pg['compile_s']:.1f}s, greedy {pg['final_return']:.1f}, time to 475 "
-              f"{pg['time_to_475_s']}")
-        for name, (script, python) in peers.items():
-            if args.quick:  # smoke runs check pgjax's rows only
-                row = {"status": "skipped", "reason": "--quick"}
-            else:
-                row = run_peer(script, python, cfg)
-            runs[name].append(row)
-            print(f"[{i + 1}/{repeats}] {name}: {row.get('status', 'ok')} "
-                  f"{row.get('env_steps_per_s')}")
+    runs: dict[str, list[dict]] = {"pgjax": [], "ref": [], **{name: [] for name in peers}}
+    with contextlib.ExitStack() as stack:
+        checkout = None
+        if args.compare_ref:
+            checkout = stack.enter_context(RefCheckout(args.compare_ref))
+            print(f"comparing with {args.compare_ref} = {checkout.commit} in {checkout.path}")
+        interleaved_runs(cfg, repeats, args.quick, peers, runs, checkout)
     rows = [{**median_run(runs["pgjax"]), "task": task, "config": cfg}]
     for name in peers:
         row = median_run(runs[name])
@@ -268,10 +448,13 @@ def main() -> None:
         row.setdefault("wall_s", None)
         row.setdefault("env_steps_per_s", None)
         rows.append({**row, "task": task, "config": cfg})
+    if checkout is not None:
+        rows.extend(compare_rows(args.compare_ref, checkout.commit, cfg, runs["pgjax"],
+                                 runs["ref"]))
     for seeds in (1, 8, 64) if not args.quick else (1, 8):
         r = run_pgjax(cfg, seeds)
-        # fit(num_seeds=1) runs the one seed unbatched: vmap over one run is slower
-        label = "1 seed, fit(num_seeds=1)" if seeds == 1 else f"{seeds} seeds vmapped"
+        # BatchedTrainer(num_runs=1) runs the one seed unbatched: vmap over one run is slower
+        label = "1 seed, BatchedTrainer(num_runs=1)" if seeds == 1 else f"{seeds} seeds vmapped"
         rows.append({**r, "task": task + f" ({label})",
                      "config": {**cfg, "seeds": seeds}})
         print(f"pgjax x{seeds} seeds: {r['env_steps_per_s']:,.0f} steps/s, "

@@ -17,9 +17,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import compile_and_run, parse_args, write_rows  # noqa: E402
 
 from pgjax.algos import ReinforceHParams  # noqa: E402
-from pgjax.callbacks import plot_curves  # noqa: E402
 from pgjax.reproductions import bandit_trainer  # noqa: E402
-from pgjax.train import broadcast_hparams  # noqa: E402
+from pgjax.trainer import broadcast_hparams  # noqa: E402
+from pgjax.writers import plot_curves  # noqa: E402
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
         env = trainer.env.unwrapped
         for alpha in (0.1, 0.4):
             hp = broadcast_hparams(
-                ReinforceHParams(learning_rate=alpha, gamma=1.0, max_grad_norm=float("inf")), runs
+                ReinforceHParams(learning_rate=alpha, gamma=1.0, max_grad_norm=None), runs
             )
             keys = jax.random.split(jax.random.key(5), runs)
             problems = jax.vmap(env.sample_params)(jax.random.split(jax.random.key(6), runs))

@@ -15,9 +15,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import compile_and_run, parse_args, write_rows  # noqa: E402
 
-from pgjax.callbacks import plot_curves  # noqa: E402
 from pgjax.reproductions import CORRIDOR_V_STAR, corridor_hparams, corridor_trainer  # noqa: E402
-from pgjax.train import broadcast_hparams  # noqa: E402
+from pgjax.trainer import broadcast_hparams  # noqa: E402
+from pgjax.writers import plot_curves  # noqa: E402
 
 
 def main() -> None:

@@ -88,10 +88,10 @@ assert rows["reward-to-go"] < rows["R(tau)"]'''),
     ("md", "## 4. Learning on the corridor\n\nREINFORCE with a baseline, the book's settings "
      "(per-step SGD, alpha_theta = 2^-9, alpha_w = 2^-6), many runs in one compiled call."),
     ("code", '''from pgjax.reproductions import CORRIDOR_V_STAR, corridor_hparams, corridor_trainer
-from pgjax.train import broadcast_hparams
+from pgjax.trainer import broadcast_hparams
 episodes, runs = scaled(1000, 50), scaled(100, 8)
-train = jax.jit(jax.vmap(corridor_trainer(episodes, baseline=True), in_axes=(0, 0)))
-out = train(jax.random.split(jax.random.key(0), runs), broadcast_hparams(corridor_hparams(2.0**-9), runs))
+train_runs = jax.jit(jax.vmap(corridor_trainer(episodes, baseline=True), in_axes=(0, 0)))
+out = train_runs(jax.random.split(jax.random.key(0), runs), broadcast_hparams(corridor_hparams(2.0**-9), runs))
 curve = np.asarray(out.metrics["episode_return"]).mean(0)
 plt.plot(curve, label="REINFORCE with baseline"); plt.axhline(CORRIDOR_V_STAR, ls="--", c="k", label="v*")
 plt.xlabel("episode"); plt.ylabel("return"); plt.legend(); plt.show()
@@ -103,6 +103,8 @@ def build(cells: list[tuple[str, str]]) -> nbformat.NotebookNode:
     nb = new_notebook()
     nb.cells = [new_markdown_cell(src) if kind == "md" else new_code_cell(src)
                 for kind, src in cells]
+    for i, cell in enumerate(nb.cells):  # fixed ids: regenerating changes only what changed
+        cell.id = f"cell-{i:02d}"
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.metadata["language_info"] = {"name": "python"}
     return nb
@@ -121,44 +123,44 @@ CELLS_02 = [
      "in one compiled call each, plot the curves with their spread, evaluate greedily, and "
      "see what bootstrapping at a time limit changes."),
     ("code", SETUP + '''
-from pgjax.algos import ActorCriticConfig, ActorCriticHParams, build_learner
-from pgjax.train import TrainConfig, sweep_grid'''),
-    ("md", "## 1. One run"),
-    ("code", '''env, params = pgjax.make("CartPole-v1")
-algo = pgjax.get_algo("ppo")
-loop = TrainConfig(num_envs=4, num_steps=128, total_steps=scaled(500_000, 4096), eval_episodes=20)
-learner = build_learner(algo, env.spec, algo.config, loop)
-trainer = pgjax.make_train(env, params, learner, loop)
-out, timing = trainer.fit(jax.random.key(0), algo.hparams, callback=pgjax.callbacks.ProgressBar())
-print("greedy return", float(out.eval_returns.mean()), "| compile", round(timing["compile_s"], 1), "s")'''),
-    ("md", "## 2. Sixteen seeds in one call"),
+# PPO's defaults on CartPole-v1, spelled out; `pgjax algos ppo` lists every setting.
+SETTINGS = dict(num_envs=4, num_steps=128, total_steps=scaled(500_000, 4096), eval_episodes=20)'''),
+    ("md", "## 1. One run\n\n`pgjax.train` checks every setting, compiles the whole run once "
+     "and reports progress between compiled chunks."),
+    ("code", '''result = pgjax.train("CartPole-v1", "ppo", seed=0, callback=pgjax.callbacks.ProgressBar(),
+                     **SETTINGS)
+print("greedy return", float(result.eval_returns.mean()), "| compile",
+      round(result.timing["compile_s"], 1), "s")'''),
+    ("md", "## 2. Sixteen seeds in one call\n\n`num_seeds` runs the seeds under `vmap`; "
+     "run i uses `jax.random.key(seed + i)`."),
     ("code", '''seeds = scaled(16, 2)
-out16, timing16 = trainer.fit(jax.random.key(1), algo.hparams, num_seeds=seeds)
-curves = np.asarray(out16.metrics["episode_return"])            # [seeds, iterations]
-steps = np.asarray(out16.metrics["env_steps"]).mean(0)
+result16 = pgjax.train("CartPole-v1", "ppo", seed=1, num_seeds=seeds, **SETTINGS)
+curves = result16.metrics["episode_return"]                     # [seeds, iterations]
+steps = result16.metrics["env_steps"].mean(0)
 mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
 plt.plot(steps, mean); plt.fill_between(steps, mean - std, mean + std, alpha=0.3)
 plt.xlabel("environment steps"); plt.ylabel("episode return"); plt.title(f"PPO, {seeds} seeds"); plt.show()
-print("greedy return per seed:", np.asarray(out16.eval_returns).mean(1).round(1))'''),
+print("greedy return per seed:", result16.eval_returns.mean(1).round(1))'''),
     ("md", "## 3. A learning-rate sweep, 3 rates x 2 seeds, one call"),
-    ("code", '''stacked, combos = sweep_grid(algo.hparams, {"learning_rate": [1e-4, 2.5e-4, 1e-3]}, num_seeds=2)
-sweep, _ = trainer.fit(jax.random.key(2), stacked, num_seeds=len(combos) * 2, hparams_axis=0)
-per_run = np.asarray(sweep.eval_returns).mean(1).reshape(len(combos), 2)
+    ("code", '''sweep = pgjax.train("CartPole-v1", "ppo", seed=2, num_seeds=2,
+                    sweep={"learning_rate": [1e-4, 2.5e-4, 1e-3]}, **SETTINGS)
+combos = sweep.combos                                            # runs are configuration-major
+per_run = sweep.eval_returns.mean(1).reshape(len(combos), 2)
 for combo, r in zip(combos, per_run):
     print(f"lr={combo['learning_rate']:g}: greedy {r.mean():.1f} +- {r.std():.1f}")
 print("best:", combos[int(per_run.mean(1).argmax())])'''),
     ("md", "## 4. Truncation: bootstrap at a time limit or not\n\nWith a 50-step limit, a "
      "cut episode is not a failure. Bootstrapping from V(final_obs) keeps the critic's "
      "target the value of the state; treating the cut as terminal teaches it that every "
-     "state is worth only what is left before the cut, which the observation cannot tell."),
-    ("code", '''short, sparams = pgjax.make("CartPole-v1", max_steps=50)
-start = jnp.zeros((1, 4))
+     "state is worth only what is left before the cut, which the observation cannot tell. "
+     "`pgjax.make_trainer` gives the pure training function to compile ourselves."),
+    ("code", '''start = jnp.zeros((1, 4))
 for boot in (True, False):
-    cfg = ActorCriticConfig(bootstrap_truncated=boot)
-    loop50 = TrainConfig(num_envs=4, num_steps=128, total_steps=scaled(200_000, 4096), eval_episodes=0)
-    l50 = build_learner(algo, short.spec, cfg, loop50)
-    res = jax.jit(pgjax.make_train(short, sparams, l50, loop50))(jax.random.key(3), algo.hparams)
-    v0 = float(l50.value(res.state, start)[0])
+    trainer, hparams = pgjax.make_trainer(
+        "CartPole-v1", "ppo", env_options={"max_steps": 50}, bootstrap_truncated=boot,
+        num_envs=4, num_steps=128, total_steps=scaled(200_000, 4096), eval_episodes=0)
+    res = jax.jit(trainer)(jax.random.key(3), hparams)
+    v0 = float(trainer.learner.value(res.state, start)[0])
     print(f"bootstrap_truncated={boot}: V(upright start) = {v0:6.1f} "
           f"(1/(1-gamma) = {1 / (1 - 0.99):.0f}; 50-step discounted sum = {(1 - 0.99**50) / 0.01:.1f})")'''),
 ]
