@@ -1,4 +1,6 @@
-"""The pgjax command line: argument parsing and output on top of pgjax.train and
+"""pgjax: train policy-gradient and policy-search methods on JAX environments.
+
+The command line is argument parsing and output on top of pgjax.train and
 pgjax.make_trainer.
 
 pgjax train [--env NAME] [--algo NAME] [--seeds N] [--steps N] [--set KEY=VALUE ...]

@@ -1,6 +1,7 @@
 """Action distributions: ``Categorical`` and ``DiagGaussian`` (optionally tanh-squashed).
 
-Both are NamedTuples (pytrees) with ``sample(key)``, ``log_prob(x)``, ``entropy()`` and
+Both are pytrees (``Categorical`` a NamedTuple, ``DiagGaussian`` a ``flax.struct`` dataclass
+whose ``squash`` flag is static) with ``sample(key)``, ``log_prob(x)``, ``entropy()`` and
 ``mode()``; batch dimensions are leading and broadcast through every method.
 """
 

@@ -169,6 +169,26 @@ def test_cli_trains_an_environment_from_a_user_module(tmp_path: Path,
         "iterations"] == 20  # 2000 / (4 envs x 25 steps, the time limit)
 
 
+def test_environments_registered_through_the_entry_point_group(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import importlib.metadata
+
+    from pgjax.envs.corridor import ShortCorridor
+
+    class _EntryPoint:
+        name, value = "plugin", "plugin_module:register"
+
+        def load(self) -> None:
+            pgjax.register("PluginCorridor-v0", pgjax.env_factory(ShortCorridor, max_steps=9))
+
+    def entry_points(group: str) -> list[_EntryPoint]:
+        return [_EntryPoint()] if group == "pgjax.envs" else []
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    assert main(["envs"]) == 0
+    assert "PluginCorridor-v0" in capsys.readouterr().out
+
+
 def test_run_folders_are_unique_and_json_is_valid(tmp_path: Path,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
