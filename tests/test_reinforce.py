@@ -38,17 +38,14 @@ def _corridor_gradients() -> dict[str, GradientEstimate]:
     return out
 
 
-@pytest.mark.parametrize("estimator", ["return", "reward_to_go"])
-def test_monte_carlo_gradient_matches_exact_at_zero(estimator: str) -> None:
-    est = _corridor_gradients()[estimator]
-    mean = np.asarray(est.mean["w"]).ravel()
-    se = np.asarray(est.stderr["w"]).ravel()
-    assert np.all(np.abs(mean - np.array([2.0, -2.0])) <= 4 * se), (mean, se)
-    assert np.all(se < 0.5)  # 40,000 episodes make a sharp test
-
-
-def test_reward_to_go_has_lower_variance_than_whole_return() -> None:
+def test_monte_carlo_gradients_match_exact_and_reward_to_go_has_lower_variance() -> None:
+    # one test, so the 2 x 40,000 episodes are simulated once (not once per test process)
     g = _corridor_gradients()
+    for estimator in ("return", "reward_to_go"):
+        mean = np.asarray(g[estimator].mean["w"]).ravel()
+        se = np.asarray(g[estimator].stderr["w"]).ravel()
+        assert np.all(np.abs(mean - np.array([2.0, -2.0])) <= 4 * se), (estimator, mean, se)
+        assert np.all(se < 0.5)  # 40,000 episodes make a sharp test
     assert float(g["reward_to_go"].stderr["w"][0, 0]) < float(g["return"].stderr["w"][0, 0])
 
 
