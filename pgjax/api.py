@@ -89,9 +89,10 @@ class Built:
 
 
 def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = None,
-          **settings: Any) -> Built:
+          num_runs: int = 1, **settings: Any) -> Built:
     """Resolve and validate everything, build the learner with the run's shape and the
-    trainer; nothing is compiled. ``make_trainer`` and ``train`` both start here."""
+    trainer, and check it for ``num_runs`` batched runs; nothing is compiled.
+    ``make_trainer`` and ``train`` both start here."""
     env_obj, env_params, env_name = _resolve_env(env, env_options)
     spec, algo_name = _resolve_algo(algo)
     merged = {**env_defaults(spec, env_name), **settings}
@@ -101,15 +102,14 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     if learner.rollout_mode != spec.rollout_mode:
         raise ValueError(f"{algo_name}: the learner's rollout_mode {learner.rollout_mode!r} "
                          f"differs from its AlgoSpec's {spec.rollout_mode!r}")
-    trainer = Trainer(env_obj, env_params, learner, loop, shape)
-    trainer.check(hparams)
     used = used_settings(config, hparams, loop)
-    trainer.settings = used
+    trainer = Trainer(env_obj, env_params, learner, loop, shape, used)
+    trainer.check(hparams, num_runs)
     return Built(trainer, hparams, spec, algo_name, env_name, dict(env_options or {}), used)
 
 
 def make_trainer(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = None,
-                 **settings: Any) -> tuple[Trainer, Any]:
+                 *, num_runs: int = 1, **settings: Any) -> tuple[Trainer, Any]:
     """The pure training function of ``algo`` on ``env`` and its hyperparameters.
 
     Args:
@@ -117,6 +117,7 @@ def make_trainer(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | No
         algo: a registered algorithm name or an ``AlgoSpec``.
         env_options: options for ``pgjax.make`` (constructor options, params fields,
             ``max_steps``), with a registered name.
+        num_runs: how many runs you will batch with ``jax.vmap`` (the memory check).
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos
             NAME`` lists them); each is checked against its declared type and range.
 
@@ -128,7 +129,7 @@ def make_trainer(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | No
     Raises:
         ValueError: for any bad setting, before anything is traced or compiled.
     """
-    built = build(env, algo, env_options, **settings)
+    built = build(env, algo, env_options, num_runs, **settings)
     return built.trainer, built.hparams
 
 
@@ -163,7 +164,6 @@ class Result:
         self.combos = combos
         self.num_runs = num_runs
         self.batched = batched
-        self._built = built
 
     def _state_of(self, run: int) -> Any:
         if not self.batched:
@@ -258,14 +258,13 @@ def train(env: EnvArg = "CartPole-v1", algo: AlgoArg = "ppo", *, seed: int = 0,
         raise ValueError(f"num_seeds={num_seeds!r} is not allowed: a positive integer")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed={seed!r} is not allowed: a non-negative integer")
-    built = build(env, algo, env_options, **settings)
+    sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
+    num_runs = math.prod(len(v) for v in sweep_values.values()) * int(num_seeds)
+    built = build(env, algo, env_options, num_runs, **settings)
     hparams = built.hparams
     combos: list[dict[str, float]] = [{}]
-    sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
     if sweep_values:
         hparams, combos = sweep_grid(hparams, sweep_values, num_seeds)
-    num_runs = len(combos) * int(num_seeds)
-    built.trainer.check(built.hparams, num_runs)
     batched = num_runs > 1 or bool(sweep_values)
     if batched:
         program: Trainer | BatchedTrainer = BatchedTrainer(
@@ -288,13 +287,5 @@ def run_config(env: str, algo: str, seed: int, num_seeds: int,
             "env_options": dict(env_options) if env_options else None, **settings}
 
 
-def settings_of_algo(algo: AlgoArg, env: str | None = None) -> dict[str, Any]:
-    """The default value of every setting of ``algo`` on ``env`` (the per-environment
-    defaults applied), for listings."""
-    spec, _ = _resolve_algo(algo)
-    config, hparams, loop = apply_settings(spec, env_defaults(spec, env))
-    return used_settings(config, hparams, loop)
-
-
-__all__ = ["Result", "make_trainer", "run_config", "run_keys", "settings_of_algo", "train"]
+__all__ = ["Result", "make_trainer", "run_config", "run_keys", "train"]
 

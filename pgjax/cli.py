@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import ast
 import importlib
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -171,15 +172,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ValueError(f"--seed={args.seed} must be a non-negative integer")
     sweeps = parse_sweeps(args.sweep or [])
+    num_runs = math.prod(len(v) for v in sweeps.values()) * args.seeds
     trainer, hparams = pgjax.make_trainer(args.env, args.algo, env_options or None,
-                                          **settings)
+                                          num_runs=num_runs, **settings)
     combos: list[dict[str, float]] = [{}]
-    if sweeps:
+    if sweeps:  # checks every swept value against its range before anything is written
         from pgjax.trainer import sweep_grid
 
         _, combos = sweep_grid(hparams, sweeps, args.seeds)
-    num_runs = len(combos) * args.seeds
-    trainer.check(hparams, num_runs)
     if args.out:
         out = Path(args.out)
         if (out / "metrics.jsonl").exists() and not args.overwrite:
@@ -365,19 +365,17 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                        help="output folder (default a new runs/<env>-<algo>-seed<seed>-<time>)")
     train.add_argument("--overwrite", action="store_true", help="reuse an --out that holds a run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
-    for p in (train,):
-        p.add_argument("--import", action="append", dest="imports", metavar="MODULE",
-                       help="import a module that registers environments or algorithms")
     train.set_defaults(fn=cmd_train)
     envs = sub.add_parser("envs", help="list environments")
-    envs.add_argument("--import", action="append", dest="imports", metavar="MODULE")
     envs.set_defaults(fn=cmd_envs)
     algos = sub.add_parser("algos", help="list algorithms, or one algorithm's settings")
     algos.add_argument("name", nargs="?", default=None, help="an algorithm: list its settings")
     algos.add_argument("--env", default=None,
                        help="show the defaults that depend on this environment")
-    algos.add_argument("--import", action="append", dest="imports", metavar="MODULE")
     algos.set_defaults(fn=cmd_algos)
+    for command in (train, envs, algos):
+        command.add_argument("--import", action="append", dest="imports", metavar="MODULE",
+                             help="import a module that registers environments or algorithms")
     return parser
 
 

@@ -223,8 +223,7 @@ def check_value(info: SettingInfo, value: Any) -> Any:
         arr = _concrete_numbers(value)
     except _SkipError:
         return value
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number)
-                                   or arr.dtype == np.bool_) or arr.dtype == np.bool_:
+    if not np.issubdtype(arr.dtype, np.number):  # booleans, strings, objects
         raise _fail(info, value, f"a number{_in(rule)}")
     if kind == "int":
         if arr.ndim != 0:

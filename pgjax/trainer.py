@@ -145,8 +145,10 @@ class Trainer:
         num_envs, num_steps, num_iterations, steps_per_iteration: the same, spelled out.
     """
 
+    time_axis = 0  # the iteration axis of metrics (``BatchedTrainer``'s is 1)
+
     def __init__(self, env: Environment, env_params: Any, learner: Learner,
-                 config: TrainConfig, shape: RunShape):
+                 config: TrainConfig, shape: RunShape, settings: dict[str, Any] | None = None):
         self.env = env
         self.env_params = env_params
         self.learner = learner
@@ -161,7 +163,7 @@ class Trainer:
             config.eval_max_steps or env.max_episode_steps or self.num_steps
         )
         self._wrapped = training_env(env, self.episode_mode)
-        self.settings: dict[str, Any] = {}  # every setting's value, set by make_trainer
+        self.settings: dict[str, Any] = dict(settings or {})
 
     # -- pure pieces -------------------------------------------------------------------
     def init(self, key: PRNGKey, hparams: Any, env_params: Any = None) -> TrainCarry:
@@ -270,6 +272,10 @@ class Trainer:
         carry = self.init(key, hparams, env_params)
         carry, metrics = self.run(carry, hparams, self.num_iterations, env_params)
         return TrainOutput(carry.learner_state, metrics, self.finish(carry, env_params))
+
+    def finalize(self, out: TrainOutput) -> TrainOutput:
+        """The outputs as they are (``BatchedTrainer`` adds the run axis of one run)."""
+        return out
 
     # -- checks before compiling ---------------------------------------------------------
     def check(self, hparams: Any, num_runs: int = 1) -> None:
@@ -467,29 +473,24 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
            ) -> tuple[TrainOutput, Timing]:
     num_iterations = program.num_iterations
     chunk = chunk_length(num_iterations, num_chunks) if callback else num_iterations
-    time_axis = getattr(program, "time_axis", 0)
+    time_axis = program.time_axis
     t0 = time.perf_counter()
     if callback is not None:
         callback(Progress(0, num_iterations, 0, math.nan, 0.0, 0.0, math.nan, 0.0, "compile"))
     # The initial state is ready before the chunks are compiled and dispatched, so
     # compile_s is compile time and no chunk waits on the pool for its inputs.
     carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
-    ragged = num_iterations % chunk != 0
-    if ragged:  # one compiled chunk for all; the last one masks the iterations past the end
-        run_fn: Any = jax.jit(
-            lambda c, h, i0: program.run(c, h, chunk, start=i0, limit=num_iterations))
-        compiled_ragged = run_fn.lower(carry, hparams, jnp.zeros((), jnp.int32)).compile()
-
-        def compiled(c: Any, h: Any) -> Any:
-            return compiled_ragged(c, h, jnp.asarray(done, jnp.int32))
-    else:
-        compiled = jax.jit(lambda c, h: program.run(c, h, chunk)).lower(carry, hparams).compile()
+    # One compiled chunk serves every chunk; when the chunks do not divide the run, the
+    # last one masks the iterations past its end.
+    limit = num_iterations if num_iterations % chunk else None
+    run_fn: Any = jax.jit(lambda c, h, i0: program.run(c, h, chunk, start=i0, limit=limit))
+    compiled = run_fn.lower(carry, hparams, jnp.zeros((), jnp.int32)).compile()
     compile_s = time.perf_counter() - t0
     chunks: list[Metrics] = []
     start = time.perf_counter()
     done = 0
     while done < num_iterations:
-        carry, metrics = compiled(carry, hparams)
+        carry, metrics = compiled(carry, hparams, jnp.asarray(done, jnp.int32))
         if done + chunk > num_iterations:
             valid = num_iterations - done
             metrics = jax.tree.map(lambda x, n=valid: jax.lax.slice_in_dim(
@@ -512,9 +513,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     metrics = jax.tree.map(lambda *xs: jnp.concatenate(xs, axis=time_axis), *chunks)
     eval_returns = jax.jit(program.finish)(carry)
     total = float(np.sum(np.asarray(carry.env_steps)))
-    out = TrainOutput(carry.learner_state, metrics, eval_returns)
-    if isinstance(program, BatchedTrainer):
-        out = program.finalize(out)
+    out = program.finalize(TrainOutput(carry.learner_state, metrics, eval_returns))
     return out, Timing(compile_s, run_s, total, total / max(run_s, 1e-9))
 
 

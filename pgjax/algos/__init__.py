@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -36,6 +35,7 @@ from pgjax.algos.trpo import (
     make_trpo,
 )
 from pgjax.envs.core import EnvSpec
+from pgjax.envs.registry import close_match, unknown_name
 from pgjax.settings import SettingInfo, settings_of
 from pgjax.trainer import TrainConfig
 from pgjax.types import Learner, RunShape
@@ -103,21 +103,10 @@ def register_algo(name: str, spec: AlgoSpec) -> None:
     _ALGOS[name] = spec
 
 
-def close_matches(name: str, known: list[str]) -> list[str]:
-    """Names in ``known`` close to ``name``: the same name in another case, or very similar
-    spellings (``difflib`` ratio of at least 0.8)."""
-    same = [k for k in known if k.lower() == name.lower()]
-    return same or difflib.get_close_matches(name, known, n=2, cutoff=0.8)
-
-
 def get_algo(name: str) -> AlgoSpec:
     """The ``AlgoSpec`` of a registered name; ``ValueError`` listing the names otherwise."""
     if name not in _ALGOS:
-        close = close_matches(name, list(_ALGOS))
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise ValueError(
-            f"unknown algorithm name {name!r}; registered: {', '.join(sorted(_ALGOS))}.{hint}"
-        )
+        raise unknown_name("algorithm", name, sorted(_ALGOS))
     return _ALGOS[name]
 
 
@@ -152,14 +141,7 @@ def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``."""
     table = ENV_DEFAULTS.get(env_name or "", {})
     known = algo.settings()
-    out = {k: v for k, v in table.items() if k in known}
-    if "num_steps" in out and algo.rollout_mode == "stream" and "num_minibatches" in known:
-        # keep the minibatches dividing the smaller batch
-        batch = int(out.get("num_envs", algo.train.num_envs)) * int(out["num_steps"])
-        mb = int(algo.config.num_minibatches)
-        if batch % mb:
-            out["num_minibatches"] = 1
-    return out
+    return {k: v for k, v in table.items() if k in known}
 
 
 def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueError:
@@ -167,8 +149,8 @@ def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueE
     allowed = sorted(algo.settings())
     parts = []
     for name in names:
-        close = close_matches(name, allowed)
-        parts.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        close = close_match(name, allowed)
+        parts.append(f"{name!r}" + (f" (did you mean {close!r}?)" if close else ""))
     return ValueError(f"unknown setting(s) {', '.join(parts)} for {algo_name}; allowed: "
                       f"{', '.join(allowed)}")
 

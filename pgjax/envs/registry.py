@@ -44,16 +44,22 @@ def registered_envs() -> dict[str, str]:
     return dict(sorted(_DESCRIPTIONS.items()))
 
 
-def _unknown(kind: str, name: str, known: list[str]) -> ValueError:
-    """The error for an unknown name, with a hint only for a near miss.
+def close_match(name: str, known: list[str]) -> str | None:
+    """The name in ``known`` that ``name`` nearly is, or ``None``.
 
-    A hint is given for a name that differs only in case, or for a close spelling
-    (``difflib`` ratio at least 0.8, compared case-insensitively), so "CartPol-v1" suggests
-    "CartPole-v1" while an unrelated name gets no suggestion.
+    A name that differs only in case, or a close spelling (``difflib`` ratio at least 0.8,
+    compared case-insensitively), so "CartPol-v1" gives "CartPole-v1" while an unrelated
+    name gives nothing.
     """
     lowered = {k.lower(): k for k in known}
     close = difflib.get_close_matches(name.lower(), list(lowered), n=1, cutoff=0.8)
-    match = lowered.get(name.lower()) or (lowered[close[0]] if close else None)
+    return lowered.get(name.lower()) or (lowered[close[0]] if close else None)
+
+
+def unknown_name(kind: str, name: str, known: list[str]) -> ValueError:
+    """The error for an unknown environment or algorithm name, with a hint only for a near
+    miss (``close_match``)."""
+    match = close_match(name, known)
     hint = f" Did you mean {match!r}?" if match else ""
     return ValueError(f"unknown {kind} name {name!r}; registered: {', '.join(known)}.{hint}")
 
@@ -75,7 +81,7 @@ def make(name: str, **kwargs: Any) -> tuple[Environment, Any]:
     if not isinstance(name, str):
         raise ValueError(f"make: name={name!r} must be a string, one of registered_envs()")
     if name not in _REGISTRY:
-        raise _unknown("environment", name, sorted(_REGISTRY))
+        raise unknown_name("environment", name, sorted(_REGISTRY))
     return _REGISTRY[name](**kwargs)
 
 
