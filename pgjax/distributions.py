@@ -8,12 +8,15 @@ whose ``squash`` flag is static) with ``sample(key)``, ``log_prob(x)``, ``entrop
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
+from pgjax.envs.spaces import Box, Discrete
 from pgjax.types import Array, PRNGKey
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -83,49 +86,78 @@ def floor_probabilities(logits: Array, min_prob: float) -> Array:
     return logits + jax.lax.stop_gradient(target - jax.nn.log_softmax(logits, axis=-1))
 
 
+LOG_STD_MIN = -20.0
+LOG_STD_MAX = 2.0
+
+
+def log1m_tanh_sq(u: Array) -> Array:
+    """``log(1 - tanh(u)^2)`` without cancellation: ``2 (log 2 - u - softplus(-2u))``.
+
+    Finite for every finite ``u`` (the naive form is ``log(0) = -inf`` once ``tanh(u)``
+    rounds to 1, from ``|u|`` of about 9 in float32).
+    """
+    return 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
 @struct.dataclass
 class DiagGaussian:
     """A diagonal Gaussian over ``[..., D]`` actions, optionally squashed by ``tanh``.
 
-    With ``squash`` true, samples are ``tanh(u)`` with ``u ~ N(mean, std)``; ``log_prob``
-    includes the change-of-variables term and ``entropy`` returns the entropy of ``u``
-    (the squashed entropy has no closed form and is at most this value).
+    Without ``squash`` it is ``N(mean, exp(log_std)^2)`` and its methods take and return
+    actions. With ``squash`` it is the law of ``a = tanh(u)``, ``u ~ N(mean, std)``, and,
+    as Brax's ``NormalTanhDistribution``, its methods work in the pre-squash coordinates
+    ``u`` (the "raw" action, what a learner stores): ``sample`` returns ``u``,
+    ``log_prob(u)`` is the log-density of ``a = tanh(u)`` at that ``a`` (the Gaussian's
+    minus ``log |da/du|``, computed from ``u`` so it stays exact where ``tanh`` rounds to
+    1), ``mode`` returns ``mean`` and ``squash_action(u)`` gives ``a``. ``entropy`` is that
+    of ``u`` (the squashed entropy has no closed form and is at most this value).
+
+    ``log_std`` is clipped to ``[LOG_STD_MIN, LOG_STD_MAX]`` wherever it is used, so no
+    parameter value gives an infinite or zero std (and a NaN through a gradient step).
     """
 
     mean: Array
     log_std: Array
     squash: bool = struct.field(pytree_node=False, default=False)
 
-    def _std(self) -> Array:
-        return jnp.exp(jnp.broadcast_to(self.log_std, self.mean.shape))
+    def _log_std(self) -> Array:
+        return jnp.clip(jnp.broadcast_to(self.log_std, self.mean.shape), LOG_STD_MIN,
+                        LOG_STD_MAX)
 
     def sample(self, key: PRNGKey) -> Array:
-        """Sample ``[..., D]``."""
-        u = self.mean + self._std() * jax.random.normal(key, self.mean.shape, self.mean.dtype)
-        return jnp.tanh(u) if self.squash else u
+        """Sample ``[..., D]`` (pre-squash ``u`` where ``squash``)."""
+        noise = jax.random.normal(key, self.mean.shape, self.mean.dtype)
+        return self.mean + jnp.exp(self._log_std()) * noise
 
     def log_prob(self, x: Array) -> Array:
-        """Log-density ``[...]`` of actions ``[..., D]``."""
-        log_std = jnp.broadcast_to(self.log_std, self.mean.shape)
-        if self.squash:
-            x = jnp.clip(x, -1.0 + 1e-6, 1.0 - 1e-6)
-            u = jnp.arctanh(x)
-            correction = jnp.sum(jnp.log1p(-(x**2)), axis=-1)
-        else:
-            u = x
-            correction = jnp.zeros(())
-        z = (u - self.mean) / jnp.exp(log_std)
+        """Log-density ``[...]`` of actions ``[..., D]`` (of ``tanh(x)`` where ``squash``)."""
+        log_std = self._log_std()
+        z = (x - self.mean) * jnp.exp(-log_std)
         logp = -0.5 * jnp.sum(z**2 + 2.0 * log_std + _LOG_2PI, axis=-1)
-        return logp - correction
+        if self.squash:
+            logp = logp - jnp.sum(log1m_tanh_sq(x), axis=-1)
+        return logp
+
+    def log_prob_squashed(self, a: Array) -> Array:
+        """Log-density ``[...]`` at squashed actions ``a`` in ``(-1, 1)^D`` (``squash``
+        only); ``log_prob(u)`` with ``u = arctanh(a)``, ``a`` kept inside by 1e-6."""
+        if not self.squash:
+            raise ValueError("log_prob_squashed needs a squashed DiagGaussian (squash=True)")
+        return self.log_prob(jnp.arctanh(jnp.clip(a, -1.0 + 1e-6, 1.0 - 1e-6)))
+
+    def squash_action(self, x: Array) -> Array:
+        """The action in the distribution's support: ``tanh(x)`` where ``squash``, else
+        ``x``; ``[..., D]``."""
+        return jnp.tanh(x) if self.squash else x
 
     def entropy(self) -> Array:
         """Entropy of the unsquashed Gaussian ``[...]``."""
-        log_std = jnp.broadcast_to(self.log_std, self.mean.shape)
-        return jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI), axis=-1)
+        return jnp.sum(self._log_std() + 0.5 * (1.0 + _LOG_2PI), axis=-1)
 
     def mode(self) -> Array:
-        """The mean (squashed where ``squash``), ``[..., D]``."""
-        return jnp.tanh(self.mean) if self.squash else self.mean
+        """The mean ``[..., D]`` (pre-squash where ``squash``: ``tanh`` of it is the
+        squashed mode's usual stand-in, the median)."""
+        return self.mean
 
 
 Distribution = Categorical | DiagGaussian
@@ -141,8 +173,7 @@ def kl_divergence(p: Categorical | DiagGaussian, q: Categorical | DiagGaussian) 
         lp, lq = p.log_probs, q.log_probs
         return jnp.sum(jnp.exp(lp) * (lp - lq), axis=-1)
     if isinstance(p, DiagGaussian) and isinstance(q, DiagGaussian):
-        ls_p = jnp.broadcast_to(p.log_std, p.mean.shape)
-        ls_q = jnp.broadcast_to(q.log_std, q.mean.shape)
+        ls_p, ls_q = p._log_std(), q._log_std()
         var_p, var_q = jnp.exp(2 * ls_p), jnp.exp(2 * ls_q)
         terms = ls_q - ls_p + (var_p + (p.mean - q.mean) ** 2) / (2 * var_q) - 0.5
         return jnp.sum(terms, axis=-1)
@@ -153,6 +184,43 @@ def kl_divergence(p: Categorical | DiagGaussian, q: Categorical | DiagGaussian) 
 def sample_action(
     dist: Categorical | DiagGaussian, key: PRNGKey, deterministic: bool = False
 ) -> tuple[Array, Array]:
-    """An action (the mode if ``deterministic``, else a sample) and its log-probability."""
+    """An action (the mode if ``deterministic``, else a sample) and its log-probability.
+
+    For a squashed ``DiagGaussian`` the action is the pre-squash ``u`` (see its docstring);
+    ``env_action`` maps it into the environment's bounds.
+    """
     a = dist.mode() if deterministic else dist.sample(key)
     return a, dist.log_prob(a)
+
+
+def env_action(space: Discrete | Box, squash: bool = False) -> Callable[[Array], Array] | None:
+    """The map from a learner's action to the environment's, applied at the boundary only.
+
+    Discrete spaces: none (the action is the environment's). ``Box`` spaces: with
+    ``squash``, ``u -> low + (tanh(u) + 1) (high - low) / 2`` (the bounds must be finite);
+    without, ``a -> clip(a, low, high)``. The learner keeps (and scores) its own action, so
+    its stored log-probability is that of what it sampled.
+
+    Raises:
+        ValueError: for ``squash`` on a ``Box`` with an infinite bound.
+    """
+    if isinstance(space, Discrete):
+        if squash:
+            raise ValueError("squash=True is for Box action spaces; this one is "
+                             f"{space}")
+        return None
+    low, high = (np.asarray(b, np.float32) for b in space._bounds())
+    if squash:
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            raise ValueError(
+                f"squash=True needs a bounded Box action space, but {space} has an "
+                "infinite bound: use squash=False (actions clipped to the bounds) or "
+                "rescale the environment's actions")
+        half = (high - low) / 2.0
+        if np.all(low == -1.0) and np.all(high == 1.0):
+            return jnp.tanh
+        lo, scale = jnp.asarray(low), jnp.asarray(half)
+        return lambda u: lo + (jnp.tanh(u) + 1.0) * scale
+    if not (np.any(np.isfinite(low)) or np.any(np.isfinite(high))):
+        return None
+    return lambda a: jnp.clip(a, low, high)

@@ -18,8 +18,10 @@ def export_policy(
 
     ``obs`` is one observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``; the action
     has the same leading shape. The learner's observation normalisation (its running
-    statistics at export time) is applied exactly as when acting and evaluating. A
-    deterministic policy returns the distribution's mode; a stochastic one needs ``key``.
+    statistics at export time) is applied exactly as when acting and evaluating, and so is
+    its ``env_action`` (clipping or squashing into a ``Box``): the action is the
+    environment's. A deterministic policy returns the distribution's mode; a stochastic
+    one needs ``key``.
     Numpy (or list) input gives numpy output; JAX input gives JAX output. The function is
     compiled once per input shape.
     """
@@ -31,9 +33,10 @@ def export_policy(
 
     def act(obs: Array, key: PRNGKey | None) -> Array:
         dist = learner.distribution(state, obs)
-        if deterministic:
-            return dist.mode()  # type: ignore[no-any-return]
-        return dist.sample(key)  # type: ignore[no-any-return]
+        action = dist.mode() if deterministic else dist.sample(key)
+        if learner.env_action is not None:
+            action = learner.env_action(action)
+        return action  # type: ignore[no-any-return]
 
     compiled = jax.jit(act)
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.distributions import Categorical, DiagGaussian, floor_probabilities
+from pgjax.distributions import Categorical, DiagGaussian, env_action, floor_probabilities
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.types import Array, PRNGKey
 
@@ -25,7 +25,10 @@ ACTIVATIONS: dict[str, Callable[[Array], Array]] = {
     "relu": jax.nn.relu,
     "elu": jax.nn.elu,
     "gelu": jax.nn.gelu,
+    "swish": jax.nn.swish,
 }
+KERNEL_INITS = ("orthogonal", "lecun_uniform")
+POLICY_STDS = ("param", "state")
 
 
 class Network(NamedTuple):
@@ -65,25 +68,41 @@ def orthogonal(scale: float) -> Callable[..., Array]:
     return init
 
 
+def _kernel(kernel_init: str, scale: float) -> Callable[..., Array]:
+    """``orthogonal(scale)`` or Brax's ``lecun_uniform`` (which ignores ``scale``)."""
+    if kernel_init == "lecun_uniform":
+        return nn.initializers.lecun_uniform()
+    return orthogonal(scale)
+
+
 class _MLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
     activation: str
     out_scale: float
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         act = ACTIVATIONS[self.activation]
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, kernel_init=orthogonal(float(np.sqrt(2))))(x))
-        return nn.Dense(self.out_size, kernel_init=orthogonal(self.out_scale))(x)
+            x = act(nn.Dense(size, kernel_init=_kernel(self.kernel_init, float(np.sqrt(2))))(x))
+        return nn.Dense(self.out_size, kernel_init=_kernel(self.kernel_init, self.out_scale))(x)
+
+
+def _check_choice(name: str, value: str, choices: Sequence[str]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name}={value!r} is not allowed; allowed: {list(choices)}")
 
 
 def _mlp(
-    obs_ndim: int, out_size: int, hidden_sizes: Sequence[int], activation: str, out_scale: float
+    obs_ndim: int, out_size: int, hidden_sizes: Sequence[int], activation: str,
+    out_scale: float, kernel_init: str = "orthogonal",
 ) -> Network:
     _activation(activation)
-    module = _MLP(tuple(int(h) for h in hidden_sizes), out_size, activation, out_scale)
+    _check_choice("kernel_init", kernel_init, KERNEL_INITS)
+    module = _MLP(tuple(int(h) for h in hidden_sizes), out_size, activation, out_scale,
+                  kernel_init)
 
     def init(key: PRNGKey, dummy_obs: Array) -> Params:
         return module.init(key, _flat(dummy_obs, obs_ndim))
@@ -170,18 +189,59 @@ def make_mlp_categorical(
     return _categorical_head(net, min_prob)
 
 
-def _gaussian_head(net: Network, action_dim: int, learn_std: bool, init_log_std: float,
-                   squash: bool) -> Network:
+class GaussianHead(NamedTuple):
+    """How a network's output becomes a ``DiagGaussian`` over ``action_dim`` actions.
+
+    Attributes:
+        action_dim: ``D``.
+        policy_std: ``"param"``: a learned state-independent log-std vector (parameter
+            ``log_std``, starting at ``init_log_std``; fixed there if not ``learn_std``);
+            ``"state"``: the network also outputs the std, ``softplus(x) + min_std`` as
+            Brax's tanh-normal policies do.
+        init_log_std: initial (or fixed) log-std of ``"param"``.
+        min_std: the std's floor under ``"state"``.
+        squash: tanh-squash the Gaussian (see ``DiagGaussian``).
+        learn_std: learn the ``"param"`` log-std.
+    """
+
+    action_dim: int
+    policy_std: str = "param"
+    init_log_std: float = 0.0
+    min_std: float = 1e-3
+    squash: bool = False
+    learn_std: bool = True
+
+    @property
+    def out_size(self) -> int:
+        """The network outputs this head reads: ``D`` or ``2 D`` (``"state"``)."""
+        return self.action_dim * (2 if self.policy_std == "state" else 1)
+
+    def init(self) -> dict[str, Array]:
+        """The head's own parameters (the ``"param"`` log-std), possibly empty."""
+        if self.policy_std == "param" and self.learn_std:
+            return {"log_std": jnp.full((self.action_dim,), self.init_log_std, jnp.float32)}
+        return {}
+
+    def __call__(self, params: Params, out: Array) -> DiagGaussian:
+        """``out[..., out_size]`` -> the distribution over ``[..., D]``."""
+        if self.policy_std == "state":
+            mean, raw = out[..., : self.action_dim], out[..., self.action_dim :]
+            log_std = jnp.log(jax.nn.softplus(raw) + self.min_std)
+        else:
+            mean = out
+            log_std = params.get("log_std", jnp.full((self.action_dim,), self.init_log_std))
+            log_std = jnp.broadcast_to(log_std, mean.shape)
+        return DiagGaussian(mean, log_std, self.squash)
+
+
+def _gaussian_head(net: Network, head: GaussianHead) -> Network:
+    _check_choice("policy_std", head.policy_std, POLICY_STDS)
+
     def init(key: PRNGKey, dummy_obs: Array) -> Params:
-        params = {"net": net.init(key, dummy_obs)}
-        if learn_std:
-            params["log_std"] = jnp.full((action_dim,), init_log_std, jnp.float32)
-        return params
+        return {"net": net.init(key, dummy_obs), **head.init()}
 
     def apply(params: Params, obs: Array) -> DiagGaussian:
-        mean = net.apply(params["net"], obs)
-        log_std = params["log_std"] if learn_std else jnp.full((action_dim,), init_log_std)
-        return DiagGaussian(mean, jnp.broadcast_to(log_std, mean.shape), squash)
+        return head(params, net.apply(params["net"], obs))
 
     return Network(init, apply)
 
@@ -192,15 +252,17 @@ def make_linear_gaussian(
     learn_std: bool = True,
     init_log_std: float = 0.0,
     squash: bool = False,
+    policy_std: str = "param",
+    min_std: float = 1e-3,
 ) -> Network:
-    """Linear Gaussian policy: mean ``phi(s) . theta``, fixed or learned state-free std.
+    """Linear Gaussian policy: mean ``phi(s) . theta`` (zeros at init), std as ``GaussianHead``.
 
     Returns:
         A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is a ``DiagGaussian``
         over ``[..., action_dim]``.
     """
-    return _gaussian_head(_linear(len(obs_shape), action_dim, None), action_dim, learn_std,
-                          init_log_std, squash)
+    head = GaussianHead(action_dim, policy_std, init_log_std, min_std, squash, learn_std)
+    return _gaussian_head(_linear(len(obs_shape), head.out_size, None), head)
 
 
 def make_mlp_gaussian(
@@ -211,29 +273,35 @@ def make_mlp_gaussian(
     learn_std: bool = True,
     init_log_std: float = 0.0,
     squash: bool = False,
+    policy_std: str = "param",
+    min_std: float = 1e-3,
+    kernel_init: str = "orthogonal",
 ) -> Network:
-    """MLP Gaussian policy (orthogonal init, output scale 0.01), state-free log std.
+    """MLP Gaussian policy (orthogonal init with output scale 0.01, or Brax's
+    ``lecun_uniform``), std as ``GaussianHead``.
 
     Returns:
         A ``Network`` whose ``apply(params, obs)`` is a ``DiagGaussian`` over
         ``[..., action_dim]``.
     """
-    net = _mlp(len(obs_shape), action_dim, hidden_sizes, activation, 0.01)
-    return _gaussian_head(net, action_dim, learn_std, init_log_std, squash)
+    head = GaussianHead(action_dim, policy_std, init_log_std, min_std, squash, learn_std)
+    net = _mlp(len(obs_shape), head.out_size, hidden_sizes, activation, 0.01, kernel_init)
+    return _gaussian_head(net, head)
 
 
 class _SharedMLP(nn.Module):
     hidden_sizes: Sequence[int]
     out_size: int
     activation: str
+    kernel_init: str = "orthogonal"
 
     @nn.compact
     def __call__(self, x: Array) -> tuple[Array, Array]:
         act = ACTIVATIONS[self.activation]
         for size in self.hidden_sizes:
-            x = act(nn.Dense(size, kernel_init=orthogonal(float(np.sqrt(2))))(x))
-        head = nn.Dense(self.out_size, kernel_init=orthogonal(0.01))(x)
-        value = nn.Dense(1, kernel_init=orthogonal(1.0))(x)[..., 0]
+            x = act(nn.Dense(size, kernel_init=_kernel(self.kernel_init, float(np.sqrt(2))))(x))
+        head = nn.Dense(self.out_size, kernel_init=_kernel(self.kernel_init, 0.01))(x)
+        value = nn.Dense(1, kernel_init=_kernel(self.kernel_init, 1.0))(x)[..., 0]
         return head, value
 
 
@@ -242,31 +310,43 @@ def make_shared_actor_critic(
     action_space: Discrete | Box,
     hidden_sizes: Sequence[int] = (64, 64),
     activation: str = "tanh",
+    kernel_init: str = "orthogonal",
+    gaussian: GaussianHead | None = None,
 ) -> Network:
     """One MLP torso with a policy head and a value head.
+
+    Args:
+        observation_space, action_space: the spaces.
+        hidden_sizes, activation, kernel_init: the torso.
+        gaussian: the head of a ``Box`` action space (default: a learned state-free
+            log-std starting at 0).
 
     Returns:
         A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is
         ``(distribution, value[...])``.
     """
     _activation(activation)
+    _check_choice("kernel_init", kernel_init, KERNEL_INITS)
     obs_ndim = len(observation_space.shape)
-    discrete = isinstance(action_space, Discrete)
-    out = action_space.n if isinstance(action_space, Discrete) else int(action_space.shape[0])
-    module = _SharedMLP(tuple(int(h) for h in hidden_sizes), out, activation)
+    head: GaussianHead | None = None
+    if isinstance(action_space, Discrete):
+        out = action_space.n
+    else:
+        head = gaussian or GaussianHead(int(action_space.shape[0]))
+        _check_choice("policy_std", head.policy_std, POLICY_STDS)
+        out = head.out_size
+    module = _SharedMLP(tuple(int(h) for h in hidden_sizes), out, activation, kernel_init)
 
     def init(key: PRNGKey, dummy_obs: Array) -> Params:
         params: dict[str, Any] = {"net": module.init(key, _flat(dummy_obs, obs_ndim))}
-        if not discrete:
-            params["log_std"] = jnp.zeros((out,), jnp.float32)
-        return params
+        return {**params, **(head.init() if head is not None else {})}
 
     def apply(params: Params, obs: Array) -> tuple[Any, Array]:
-        head, value = cast(tuple[Array, Array],
-                           module.apply(params["net"], _flat(obs, obs_ndim)))
-        if discrete:
-            return Categorical(head), value
-        return DiagGaussian(head, jnp.broadcast_to(params["log_std"], head.shape)), value
+        out, value = cast(tuple[Array, Array],
+                          module.apply(params["net"], _flat(obs, obs_ndim)))
+        if head is None:
+            return Categorical(out), value
+        return head(params, out), value
 
     return Network(init, apply)
 
@@ -278,10 +358,12 @@ def make_linear_value(obs_shape: tuple[int, ...]) -> Network:
 
 
 def make_mlp_value(
-    obs_shape: tuple[int, ...], hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh"
+    obs_shape: tuple[int, ...], hidden_sizes: Sequence[int] = (64, 64), activation: str = "tanh",
+    kernel_init: str = "orthogonal",
 ) -> Network:
-    """MLP state value (orthogonal init, output scale 1); ``apply`` gives ``[...]``."""
-    net = _mlp(len(obs_shape), 1, hidden_sizes, activation, 1.0)
+    """MLP state value (orthogonal init with output scale 1, or ``lecun_uniform``);
+    ``apply`` gives ``[...]``."""
+    net = _mlp(len(obs_shape), 1, hidden_sizes, activation, 1.0, kernel_init)
     return Network(net.init, lambda params, obs: net.apply(params, obs)[..., 0])
 
 
@@ -293,23 +375,35 @@ def make_policy(
     activation: str = "tanh",
     min_prob: float = 0.0,
     init_weights: Sequence[float] | None = None,
+    kernel_init: str = "orthogonal",
+    gaussian: GaussianHead | None = None,
 ) -> Network:
     """The policy network for a pair of spaces: ``kind`` is ``"linear"`` or ``"mlp"``.
 
-    Discrete action spaces get a softmax policy, ``Box`` spaces a Gaussian with a learned
-    state-free log std. This is the only place where the two cases differ.
+    Discrete action spaces get a softmax policy, ``Box`` spaces a Gaussian whose std and
+    squashing ``gaussian`` describes (default: a learned state-free log std starting at 0,
+    no squashing). This is the only place where the two cases differ.
+
+    Raises:
+        ValueError: for an unknown kind, or ``gaussian.squash`` on an unbounded ``Box``.
     """
     obs_shape = tuple(observation_space.shape)
     if kind not in ("linear", "mlp"):
         raise ValueError(f"policy kind={kind!r} is not one of ['linear', 'mlp']")
     if isinstance(action_space, Discrete):
+        if gaussian is not None and gaussian.squash:
+            env_action(action_space, squash=True)  # raises: squash needs a Box
         if kind == "linear":
             return make_linear_softmax(obs_shape, action_space.n, min_prob, init_weights)
         return make_mlp_categorical(obs_shape, action_space.n, hidden_sizes, activation, min_prob)
     (action_dim,) = action_space.shape
+    g = (gaussian or GaussianHead(action_dim))._replace(action_dim=action_dim)
+    env_action(action_space, g.squash)  # raises for squash on an unbounded Box
     if kind == "linear":
-        return make_linear_gaussian(obs_shape, action_dim)
-    return make_mlp_gaussian(obs_shape, action_dim, hidden_sizes, activation)
+        return make_linear_gaussian(obs_shape, action_dim, g.learn_std, g.init_log_std,
+                                    g.squash, g.policy_std, g.min_std)
+    return make_mlp_gaussian(obs_shape, action_dim, hidden_sizes, activation, g.learn_std,
+                             g.init_log_std, g.squash, g.policy_std, g.min_std, kernel_init)
 
 
 def make_value(
@@ -317,13 +411,14 @@ def make_value(
     kind: str = "mlp",
     hidden_sizes: Sequence[int] = (64, 64),
     activation: str = "tanh",
+    kernel_init: str = "orthogonal",
 ) -> Network:
     """The value network for an observation space: ``kind`` is ``"linear"`` or ``"mlp"``."""
     obs_shape = tuple(observation_space.shape)
     if kind == "linear":
         return make_linear_value(obs_shape)
     if kind == "mlp":
-        return make_mlp_value(obs_shape, hidden_sizes, activation)
+        return make_mlp_value(obs_shape, hidden_sizes, activation, kernel_init)
     raise ValueError(f"value kind={kind!r} is not one of ['linear', 'mlp']")
 
 

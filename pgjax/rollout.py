@@ -14,6 +14,7 @@ from pgjax.ops import block_length
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
+ActionMap = Callable[[Array], Array] | None
 
 
 class RolloutCarry(NamedTuple):
@@ -39,16 +40,19 @@ def reset_batch(key: PRNGKey, env: Environment, env_params: Any, num_envs: int) 
     return RolloutCarry(state, ts.obs)
 
 
-def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: bool
+def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: bool,
+             env_action: ActionMap = None
              ) -> Callable[..., tuple[RolloutCarry, Array, Transition]]:
-    """One step of ``B`` environments: act, step, record the transition."""
+    """One step of ``B`` environments: act, step (on ``env_action(action)``), record the
+    transition (with the learner's own action)."""
 
     def one_step(c: RolloutCarry, alive: Array, xs: tuple[PRNGKey, PRNGKey, Any]
                  ) -> tuple[RolloutCarry, Array, Transition]:
         k_act, step_keys, predrawn = xs
         action, log_prob = act_fn(k_act, c.obs)
+        to_env = action if env_action is None else env_action(action)
         env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
-            step_keys, c.env_state, action, env_params, predrawn)
+            step_keys, c.env_state, to_env, env_params, predrawn)
         info = dict(ts.info)
         episode: EpisodeInfo = info.pop("episode")
         done = ts.terminated | ts.truncated
@@ -94,6 +98,7 @@ def rollout_stream(
     act_fn: ActFn,
     carry: RolloutCarry,
     num_steps: int,
+    env_action: ActionMap = None,
 ) -> tuple[RolloutCarry, Transition]:
     """Collect ``num_steps`` steps from each of ``B`` continuing environments.
 
@@ -107,12 +112,15 @@ def rollout_stream(
         act_fn: ``act_fn(key, obs[B, ...]) -> (action[B, ...], log_prob[B])``.
         carry: states and observations of the ``B`` environments.
         num_steps: ``T``.
+        env_action: the map from ``act_fn``'s actions to the environment's (the
+            learner's ``env_action``: clipping or squashing into a ``Box``); the
+            ``Transition`` keeps ``act_fn``'s actions. ``None``: the identity.
 
     Returns:
         The new carry and a ``Transition`` with leaves ``[T, B, ...]``.
     """
     xs, alive0 = _step_inputs(key, env, env_params, carry, num_steps, predraw=True)
-    one_step = _step_fn(env, env_params, act_fn, episode_mode=False)
+    one_step = _step_fn(env, env_params, act_fn, False, env_action)
 
     def scan_step(c: RolloutCarry, step_xs: Any) -> tuple[RolloutCarry, Transition]:
         c, _, trans = one_step(c, alive0, step_xs)
@@ -128,6 +136,7 @@ def rollout_episodes(
     act_fn: ActFn,
     carry: RolloutCarry,
     num_steps: int,
+    env_action: ActionMap = None,
 ) -> tuple[RolloutCarry, Transition]:
     """The first episode of each of ``B`` environments, cut at ``num_steps`` steps.
 
@@ -137,14 +146,15 @@ def rollout_episodes(
     are those a full scan would use.
 
     Args:
-        key, env, env_params, act_fn, carry, num_steps: as for ``rollout_stream`` (the
-            environment needs no automatic reset: ``training_env(env, episode_mode=True)``).
+        key, env, env_params, act_fn, carry, num_steps, env_action: as for
+            ``rollout_stream`` (the environment needs no automatic reset:
+            ``training_env(env, episode_mode=True)``).
 
     Returns:
         The carry after the last step run and a ``Transition`` with leaves ``[T, B, ...]``.
     """
     xs, alive0 = _step_inputs(key, env, env_params, carry, num_steps, predraw=False)
-    one_step = _step_fn(env, env_params, act_fn, episode_mode=True)
+    one_step = _step_fn(env, env_params, act_fn, True, env_action)
 
     def scan_step(state: tuple[RolloutCarry, Array], step_xs: Any
                   ) -> tuple[tuple[RolloutCarry, Array], Transition]:
@@ -207,8 +217,11 @@ def run_episodes(
     act_fn: ActFn,
     num_episodes: int,
     max_steps: int,
+    env_action: ActionMap = None,
 ) -> tuple[Array, Array]:
     """Run ``num_episodes`` episodes in parallel from fresh resets, each cut at ``max_steps``.
+
+    ``env_action`` maps ``act_fn``'s actions to the environment's (see ``rollout_stream``).
 
     Returns:
         ``(returns[N], lengths[N])``, undiscounted; an episode still running at
@@ -217,7 +230,8 @@ def run_episodes(
     wrapped = training_env(env, episode_mode=True)
     k_reset, k_run = jax.random.split(key)
     carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
-    _, batch = rollout_episodes(k_run, wrapped, env_params, act_fn, carry, max_steps)
+    _, batch = rollout_episodes(k_run, wrapped, env_params, act_fn, carry, max_steps,
+                                env_action)
     valid = batch.valid
     returns = jnp.sum(jnp.where(valid, batch.reward, 0.0), axis=0)
     lengths = jnp.sum(valid, axis=0)

@@ -192,10 +192,10 @@ class Trainer:
         if self.episode_mode:
             rc = reset_batch(k_reset, self._wrapped, params, self.num_envs)
             rc, batch = rollout_episodes(k_roll, self._wrapped, params, act_fn, rc,
-                                         self.num_steps)
+                                         self.num_steps, self.learner.env_action)
         else:
             rc, batch = rollout_stream(k_roll, self._wrapped, params, act_fn, carry.rollout,
-                                       self.num_steps)
+                                       self.num_steps, self.learner.env_action)
         state, learner_metrics = self.learner.update(state, batch, k_update, hparams)
         summary = summarize_episodes(batch.episode)
         env_steps = carry.env_steps + jnp.sum(batch.valid).astype(jnp.float32)
@@ -248,7 +248,8 @@ class Trainer:
         def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
             return self.learner.act(k, learner_state, obs, det)  # type: ignore[no-any-return]
 
-        returns, _ = run_episodes(key, self.env, params, act_fn, n, self.eval_max_steps)
+        returns, _ = run_episodes(key, self.env, params, act_fn, n, self.eval_max_steps,
+                                  self.learner.env_action)
         return returns
 
     def finish(self, carry: TrainCarry, env_params: Any = None) -> Array:

@@ -115,6 +115,10 @@ class Learner(NamedTuple):
             learner has none).
         spec: the ``EnvSpec`` the learner was built for (checked against the environment
             when the trainer is built; ``None`` skips that check).
+        env_action: ``env_action(action[B, ...]) -> action[B, ...]``, the map from the
+            learner's actions (what it stores and scores) to the environment's, applied
+            only at the environment boundary: Gaussian actions clipped to a ``Box``, or
+            tanh-squashed and scaled into it (``None``: the identity).
     """
 
     init: Any
@@ -124,3 +128,4 @@ class Learner(NamedTuple):
     distribution: Any = None
     value: Any = None
     spec: Any = None
+    env_action: Any = None

@@ -56,10 +56,9 @@ def test_gaussian_closed_forms() -> None:
 def test_squashed_gaussian_density_integrates_to_one() -> None:
     d = DiagGaussian(jnp.array([0.3]), jnp.array([math.log(0.8)]), squash=True)
     xs = jnp.linspace(-0.999999, 0.999999, 200001)[:, None]
-    density = jnp.exp(jax.vmap(d.log_prob)(xs))
+    density = jnp.exp(jax.vmap(d.log_prob_squashed)(xs))
     total = float(jnp.trapezoid(density, xs[:, 0]))
     assert total == pytest.approx(1.0, abs=2e-3)
-    assert float(jnp.max(jnp.abs(d.sample(jax.random.key(0))))) < 1.0
 
 
 def test_floor_probabilities_values_and_score() -> None:

@@ -3,13 +3,26 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from pgjax.distributions import env_action
+from pgjax.envs.core import EnvSpec
+from pgjax.nets import (
+    ACTIVATIONS,
+    KERNEL_INITS,
+    POLICY_STDS,
+    GaussianHead,
+    Network,
+    make_policy,
+    make_value,
+)
 from pgjax.ops import global_norm, permutations
+from pgjax.settings import setting
 from pgjax.types import Array, Metrics, PRNGKey, RunShape
 
 OPTIMIZERS = ("adam", "adamw", "sgd", "rmsprop", "adagrad", "lamb", "lion", "radam", "nadam")
@@ -122,3 +135,53 @@ def check_minibatches(num_minibatches: int, shape: RunShape, setting_name: str) 
             f"{setting_name}={num_minibatches} does not divide the batch of num_envs x "
             f"num_steps = {shape.num_envs} x {shape.num_steps} = {batch}; choose a divisor"
         )
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    """The network settings every gradient learner's config shares (its first fields).
+
+    Brax's PPO networks are ``hidden_sizes=(32, 32, 32, 32)``,
+    ``value_hidden_sizes=(256,) * 5``, ``activation="swish"``,
+    ``kernel_init="lecun_uniform"``, ``policy_std="state"``, ``squash=True``.
+    """
+
+    hidden_sizes: tuple[int, ...] = setting((64, 64), "hidden layer sizes of the policy "
+                                            "(and of the value network unless "
+                                            "value_hidden_sizes is set)", low=1)
+    value_hidden_sizes: tuple[int, ...] | None = setting(None, "hidden layer sizes of the "
+                                                         "value network (none: "
+                                                         "hidden_sizes)", low=1)
+    activation: str = setting("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
+    kernel_init: str = setting("orthogonal", "weight init: orthogonal (gain sqrt 2, policy "
+                               "output 0.01, value output 1) or lecun_uniform (Brax's)",
+                               choices=KERNEL_INITS)
+    policy_std: str = setting("param", "Gaussian std (Box actions): param (a learned "
+                              "state-free log-std) or state (a network output, softplus + "
+                              "min_std, as Brax)", choices=POLICY_STDS)
+    init_log_std: float = setting(0.0, "initial log-std (policy_std=param)")
+    min_std: float = setting(1e-3, "the std's floor (policy_std=state)", low=0.0,
+                             low_open=True)
+    squash: bool = setting(False, "tanh-squash Gaussian actions into the action space's "
+                           "bounds (a bounded Box); without it actions are clipped to the "
+                           "bounds at the environment")
+
+
+def policy_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp",
+                   min_prob: float = 0.0, init_weights: Any = None) -> Network:
+    """The policy network that ``cfg`` describes for ``spec`` (``make_policy``)."""
+    head = GaussianHead(0, cfg.policy_std, cfg.init_log_std, cfg.min_std, cfg.squash)
+    return make_policy(spec.observation_space, spec.action_space, kind, cfg.hidden_sizes,
+                       cfg.activation, min_prob, init_weights, cfg.kernel_init, head)
+
+
+def value_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp") -> Network:
+    """The value network that ``cfg`` describes (``value_hidden_sizes`` or
+    ``hidden_sizes``)."""
+    sizes = cfg.value_hidden_sizes if cfg.value_hidden_sizes is not None else cfg.hidden_sizes
+    return make_value(spec.observation_space, kind, sizes, cfg.activation, cfg.kernel_init)
+
+
+def learner_env_action(cfg: NetworkSettings, spec: EnvSpec) -> Callable[[Array], Array] | None:
+    """The learner-to-environment action map of ``cfg``'s policy (``env_action``)."""
+    return env_action(spec.action_space, cfg.squash)

@@ -23,22 +23,26 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from pgjax.algos.common import OPTIMIZERS, make_optimizer
+from pgjax.algos.common import (
+    OPTIMIZERS,
+    NetworkSettings,
+    learner_env_action,
+    make_optimizer,
+    policy_network,
+    value_network,
+)
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import ACTIVATIONS, make_policy, make_value
 from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 
 @dataclass(frozen=True)
-class OnlineACConfig:
+class OnlineACConfig(NetworkSettings):
     """Static settings of the online actor-critic (``pgjax algos actor_critic``)."""
 
     policy: str = setting("mlp", "policy network", choices=("linear", "mlp"))
     value: str = setting("mlp", "value network", choices=("linear", "mlp"))
-    hidden_sizes: tuple[int, ...] = setting((64, 64), "MLP hidden layer sizes", low=1)
-    activation: str = setting("tanh", "MLP activation", choices=tuple(ACTIVATIONS))
     optimizer: str = setting("sgd", "optax optimiser (sgd is the book's update)",
                              choices=OPTIMIZERS)
     discount_weights: bool = setting(True, "keep the book's I = gamma^t factor on the actor")
@@ -87,9 +91,8 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig, shape: RunSh
         raise ValueError(f"num_steps={shape.num_steps} is not allowed: the online "
                          "actor-critic updates every step; use num_steps=1")
     num_envs = int(shape.num_envs)
-    policy = make_policy(spec.observation_space, spec.action_space, cfg.policy,
-                         cfg.hidden_sizes, cfg.activation)
-    value = make_value(spec.observation_space, cfg.value, cfg.hidden_sizes, cfg.activation)
+    policy = policy_network(cfg, spec, cfg.policy)
+    value = value_network(cfg, spec, cfg.value)
     dummy = spec.observation_space.dummy()
 
     def txs(h: OnlineACHParams) -> tuple[optax.GradientTransformation,
@@ -165,4 +168,5 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig, shape: RunSh
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
-                   value=lambda s, o: value.apply(s.value_params, o), spec=spec)
+                   value=lambda s, o: value.apply(s.value_params, o), spec=spec,
+                   env_action=learner_env_action(cfg, spec))

@@ -23,14 +23,19 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax.algos.common import (
     OPTIMIZERS,
+    NetworkSettings,
     check_minibatches,
+    learner_env_action,
     linear_decay,
     make_optimizer,
+    policy_network,
     sgd_epochs,
+    value_network,
 )
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import ACTIVATIONS, Network, make_policy, make_shared_actor_critic, make_value
+from pgjax.envs.spaces import Discrete
+from pgjax.nets import GaussianHead, Network, make_shared_actor_critic
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
 from pgjax.returns import (
     batch_advantages_and_targets,
@@ -45,7 +50,7 @@ ADVANTAGES = ("gae", "nstep")
 
 
 @dataclass(frozen=True)
-class ActorCriticConfig:
+class ActorCriticConfig(NetworkSettings):
     """Static settings of PPO / A2C (``pgjax algos ppo`` lists each with its meaning).
 
     The run's shape (environments, rollout length, number of updates) is not here: the
@@ -60,9 +65,6 @@ class ActorCriticConfig:
                                    "num_steps)", low=1)
     advantage: str = setting("gae", "advantage estimator", choices=ADVANTAGES)
     n_step: int = setting(5, "steps of the n-step return (advantage=nstep)", low=1)
-    hidden_sizes: tuple[int, ...] = setting((64, 64), "hidden layer sizes of the networks",
-                                            low=1)
-    activation: str = setting("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
     optimizer: str = setting("adam", "optax optimiser (after global-norm clipping)",
                              choices=OPTIMIZERS)
     normalize_advantages: bool = setting(True, "standardise advantages per minibatch")
@@ -106,6 +108,9 @@ class ActorCriticHParams:
     kl_target: float | Array = setting(0.01, "target KL of the adaptive penalty", low=0.0,
                                        low_open=True)
     kl_coef: float | Array = setting(1.0, "initial KL penalty coefficient", low=0.0)
+    reward_scale: float | Array = setting(1.0, "multiply rewards by this before learning "
+                                          "(Brax's reward_scaling; before scale_rewards)",
+                                          low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -207,14 +212,19 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
     num_envs = int(shape.num_envs)
     dummy = spec.observation_space.dummy()
     if cfg.shared_network:
+        env_action = learner_env_action(cfg, spec)  # raises for squash on an unbounded Box
+        head = GaussianHead(0, cfg.policy_std, cfg.init_log_std, cfg.min_std, cfg.squash)
+        if not isinstance(spec.action_space, Discrete):
+            head = head._replace(action_dim=int(spec.action_space.shape[0]))
         shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
-                                          cfg.hidden_sizes, cfg.activation)
+                                          cfg.hidden_sizes, cfg.activation, cfg.kernel_init,
+                                          head)
         policy = Network(shared.init, lambda p, o: shared.apply(p, o)[0])
         value = Network(shared.init, lambda p, o: shared.apply(p, o)[1])
     else:
-        policy = make_policy(spec.observation_space, spec.action_space, "mlp",
-                             cfg.hidden_sizes, cfg.activation)
-        value = make_value(spec.observation_space, "mlp", cfg.hidden_sizes, cfg.activation)
+        policy = policy_network(cfg, spec)
+        value = value_network(cfg, spec)
+        env_action = learner_env_action(cfg, spec)
     obs_shape = tuple(spec.observation_space.shape)
 
     def pi_params(params: Any) -> Any:
@@ -282,6 +292,7 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
         num_steps, num_envs_b = batch.reward.shape
         obs = prepare(state, batch.obs)
         final_obs = prepare(state, batch.final_obs)
+        batch = batch._replace(reward=batch.reward * hparams.reward_scale)
         rewards, return_stats, disc_ret = batch.reward, state.return_stats, state.discounted_return
         if cfg.scale_rewards:
             rewards, return_stats, disc_ret = scale_rewards(state, batch, hparams.gamma)
@@ -338,4 +349,5 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
         return new, metrics
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   distribution=distribution, value=value_fn, spec=spec)
+                   distribution=distribution, value=value_fn, spec=spec,
+                   env_action=env_action)

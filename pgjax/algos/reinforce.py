@@ -29,12 +29,18 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from pgjax.algos.common import OPTIMIZERS, make_optimizer
+from pgjax.algos.common import (
+    OPTIMIZERS,
+    NetworkSettings,
+    learner_env_action,
+    make_optimizer,
+    policy_network,
+)
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
 from pgjax.envs.spaces import Box
 from pgjax.estimators import ESTIMATORS, step_weights
-from pgjax.nets import ACTIVATIONS, Network, make_policy, make_value
+from pgjax.nets import Network, make_value
 from pgjax.ops import block_length, global_norm, masked_mean
 from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
@@ -43,7 +49,7 @@ BASELINES = ("none", "learned", "average")
 
 
 @dataclass(frozen=True)
-class ReinforceConfig:
+class ReinforceConfig(NetworkSettings):
     """Static settings (shapes, branches) of the REINFORCE learner (``pgjax algos
     reinforce`` lists them)."""
 
@@ -53,8 +59,6 @@ class ReinforceConfig:
                             "weights", choices=BASELINES)
     policy: str = setting("mlp", "policy network", choices=("linear", "mlp"))
     baseline_net: str = setting("mlp", "learned baseline network", choices=("linear", "mlp"))
-    hidden_sizes: tuple[int, ...] = setting((64, 64), "MLP hidden layer sizes", low=1)
-    activation: str = setting("tanh", "MLP activation", choices=tuple(ACTIVATIONS))
     optimizer: str = setting("adam", "policy optimiser (sgd reproduces the book)",
                              choices=OPTIMIZERS)
     baseline_optimizer: str = setting("adam", "baseline optimiser", choices=OPTIMIZERS)
@@ -113,7 +117,7 @@ class Baseline(NamedTuple):
 
 def make_baseline(kind: str, spec: EnvSpec, net: str = "mlp",
                   hidden_sizes: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                  optimizer: str = "adam") -> Baseline:
+                  optimizer: str = "adam", kernel_init: str = "orthogonal") -> Baseline:
     """The baseline of ``kind`` (``"none"``, ``"learned"`` or ``"average"``).
 
     A learned baseline is the value network ``net`` regressed on the weights with
@@ -135,7 +139,7 @@ def make_baseline(kind: str, spec: EnvSpec, net: str = "mlp",
 
         return Baseline(lambda key, h: (zero, zero), lambda s, obs: s[0], fit_average,
                         fit_first=True)
-    value = make_value(spec.observation_space, net, hidden_sizes, activation)
+    value = make_value(spec.observation_space, net, hidden_sizes, activation, kernel_init)
     dummy = spec.observation_space.dummy()
 
     def tx(h: Any) -> optax.GradientTransformation:
@@ -202,8 +206,9 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> L
     """
     cfg = config
     policy = reinforce_policy(spec, cfg)
-    baseline = make_baseline(cfg.baseline, spec, cfg.baseline_net, cfg.hidden_sizes,
-                             cfg.activation, cfg.baseline_optimizer)
+    sizes = cfg.value_hidden_sizes if cfg.value_hidden_sizes is not None else cfg.hidden_sizes
+    baseline = make_baseline(cfg.baseline, spec, cfg.baseline_net, sizes, cfg.activation,
+                             cfg.baseline_optimizer, cfg.kernel_init)
     learned = cfg.baseline == "learned"
     dummy_obs = spec.observation_space.dummy()
 
@@ -328,7 +333,7 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> L
     return Learner(init=init, act=act, update=update, rollout_mode="episodes",
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
                    value=(lambda s, o: baseline.value(s.baseline, o)) if learned else None,
-                   spec=spec)
+                   spec=spec, env_action=learner_env_action(cfg, spec))
 
 
 def reinforce_policy(spec: EnvSpec, config: ReinforceConfig | None = None) -> Network:
@@ -337,5 +342,4 @@ def reinforce_policy(spec: EnvSpec, config: ReinforceConfig | None = None) -> Ne
     if cfg.policy_init is not None and isinstance(spec.action_space, Box):
         raise ValueError("policy_init is not allowed for continuous actions: it sets the "
                          "weights of a linear softmax policy")
-    return make_policy(spec.observation_space, spec.action_space, cfg.policy, cfg.hidden_sizes,
-                       cfg.activation, cfg.min_prob, cfg.policy_init)
+    return policy_network(cfg, spec, cfg.policy, cfg.min_prob, cfg.policy_init)

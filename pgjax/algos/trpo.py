@@ -20,10 +20,16 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from pgjax.algos.common import check_minibatches, sgd_epochs
+from pgjax.algos.common import (
+    NetworkSettings,
+    check_minibatches,
+    learner_env_action,
+    policy_network,
+    sgd_epochs,
+    value_network,
+)
 from pgjax.distributions import kl_divergence, sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import ACTIVATIONS, make_policy, make_value
 from pgjax.returns import batch_advantages_and_targets, explained_variance, normalize_advantages
 from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
@@ -68,7 +74,7 @@ def fisher_vector_product(kl_fn: Callable[[Array], Array], theta: Array, v: Arra
 
 
 @dataclass(frozen=True)
-class TRPOConfig:
+class TRPOConfig(NetworkSettings):
     """Static settings of TRPO / NPG (``pgjax algos trpo`` lists them)."""
 
     method: str = setting("trpo", "trpo (line search on the KL constraint) or npg (no "
@@ -78,8 +84,6 @@ class TRPOConfig:
     value_epochs: int = setting(5, "critic regression epochs per batch", low=1)
     value_minibatches: int = setting(4, "critic minibatches per epoch (must divide the "
                                      "batch)", low=1)
-    hidden_sizes: tuple[int, ...] = setting((64, 64), "hidden layer sizes", low=1)
-    activation: str = setting("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -114,9 +118,8 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig, shape: RunShape) -> Learner:
     """
     cfg = config
     check_minibatches(cfg.value_minibatches, shape, "value_minibatches")
-    policy = make_policy(spec.observation_space, spec.action_space, "mlp", cfg.hidden_sizes,
-                         cfg.activation)
-    value = make_value(spec.observation_space, "mlp", cfg.hidden_sizes, cfg.activation)
+    policy = policy_network(cfg, spec)
+    value = value_network(cfg, spec)
     dummy = spec.observation_space.dummy()
 
     def value_tx(h: TRPOHParams) -> optax.GradientTransformation:
@@ -199,4 +202,5 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig, shape: RunShape) -> Learner:
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
-                   value=lambda s, o: value.apply(s.value_params, o), spec=spec)
+                   value=lambda s, o: value.apply(s.value_params, o), spec=spec,
+                   env_action=learner_env_action(cfg, spec))
