@@ -18,9 +18,12 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pgjax.envs.spaces import Box, Discrete
 
 DEFAULT_ENV = "CartPole-v1"
 DEFAULT_ALGO = "ppo"
@@ -268,12 +271,25 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_envs(args: argparse.Namespace) -> int:
     import pgjax
+    from pgjax.envs.brax import table_spec
 
     import_modules(args.imports or [])
-    for name, desc in pgjax.registered_envs().items():
-        env, _ = pgjax.make(name)
-        print(f"{name:24s} obs {env.observation_space.shape} act {env.action_space}  {desc}")
+    names = pgjax.registered_envs()
+    width = max(map(len, names), default=0)
+    for name, desc in names.items():
+        # brax's sizes come from a table: making a brax environment would import brax
+        spec = table_spec(name) or pgjax.make(name)[0].spec
+        print(f"{name:{width}s}  obs {spec.observation_space.shape}  act "
+              f"{space_text(spec.action_space)}  {desc}")
     return 0
+
+
+def space_text(space: Discrete | Box) -> str:
+    """``Discrete(4)``, or ``Box(8,) in [-1.0, 1.0]`` (bounds shown when scalar)."""
+    if hasattr(space, "n"):
+        return f"Discrete({space.n})"
+    bounds = f" in [{space.low}, {space.high}]" if isinstance(space.low, float) else ""
+    return f"Box{space.shape}{bounds}"
 
 
 def algo_listing(name: str, env: str | None = None) -> list[str]:

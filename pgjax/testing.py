@@ -227,11 +227,11 @@ def check_env(
         actions = jax.vmap(act_space.sample)(keys)
         vstep = jax.jit(jax.vmap(lambda k, s, a: env.step(k, s, a, params)))
         _, vts = vstep(keys, states, actions)
+        # one jitted function for all j: a new lambda per j would compile num_envs times
+        single = jax.jit(lambda k, s, a: env.step(k, s, a, params))
         for j in range(num_envs):
             s_j = jax.tree.map(lambda x, j=j: x[j], states)
-            _, ts_j = jax.jit(lambda k, s, a: env.step(k, s, a, params))(
-                keys[j], s_j, actions[j]
-            )
+            _, ts_j = single(keys[j], s_j, actions[j])
             got = jax.tree.map(lambda x, j=j: x[j], vts)
             if not _close(got, ts_j):
                 problems.append("vmapped step differs from the single-environment step")

@@ -20,8 +20,11 @@ from pgjax.testing import EnvCheckError
 from pgjax.types import TimeStep
 
 
-@pytest.mark.parametrize("name", sorted(pgjax.registered_envs()))
+@pytest.mark.parametrize(
+    "name", [n for n in sorted(pgjax.registered_envs()) if not n.startswith("brax/")])
 def test_check_env_passes_on_every_registered_env(name: str) -> None:
+    # brax environments take tens of seconds each to compile: tests/test_brax.py checks
+    # one per backend
     env, params = pgjax.make(name)
     pgjax.check_env(env, params, num_steps=120)
 
@@ -553,7 +556,7 @@ def test_make_checks_option_types() -> None:
 @pytest.mark.parametrize(
     ("name", "hint"),
     [("Nope-v0", None), ("CartPol-v1", "CartPole-v1"), ("cartpole-v1", "CartPole-v1"),
-     ("gridworld-V0", "Gridworld-v0"), ("MountainCar-v0", None)],
+     ("gridworld-V0", "Gridworld-v0"), ("LunarLander-v3", None)],
 )
 def test_unknown_environment_names_get_only_close_hints(name: str, hint: str | None) -> None:
     with pytest.raises(ValueError, match=f"unknown environment name {name!r}") as err:

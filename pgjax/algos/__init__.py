@@ -134,14 +134,33 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
                              "eval_deterministic": False, "eval_episodes": 100},
     **{f"Probe{i}-v0": {"num_envs": 8, "num_steps": 8, "total_steps": 20_000,
                         "eval_episodes": 10} for i in range(1, 6)},
+    # Measured here (two seeds each unless said): PPO -160 to -170 over three seeds in 150k
+    # steps, A2C about -157 in 2M, REINFORCE with a baseline about -920 in 1M (a random
+    # policy: about -1,240). tests/test_classic_learning.py checks shorter runs.
+    "Pendulum-v1": {"gamma": 0.95, "normalize_observations": True, "scale_rewards": True,
+                    "ppo": {"num_envs": 16, "num_steps": 128, "num_epochs": 10,
+                            "num_minibatches": 8, "learning_rate": 1e-3, "entropy_coef": 0.0,
+                            "total_steps": 150_000},
+                    "a2c": {"optimizer": "rmsprop", "entropy_coef": 0.0,
+                            "total_steps": 2_000_000},
+                    "reinforce_baseline": {"num_envs": 8, "learning_rate": 1e-3,
+                                           "normalize_advantages": True,
+                                           "total_steps": 1_000_000}},
 }
 
 
 def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
-    """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``."""
-    table = ENV_DEFAULTS.get(env_name or "", {})
+    """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``.
+
+    An entry's plain keys apply to every algorithm that declares them; a key that is the
+    name ``algo`` is registered under holds a dict applying to that algorithm only (and
+    wins over the plain keys).
+    """
+    table = dict(ENV_DEFAULTS.get(env_name or "", {}))
+    for name in [n for n, spec in _ALGOS.items() if spec is algo]:
+        table.update(table.get(name, {}))
     known = algo.settings()
-    return {k: v for k, v in table.items() if k in known}
+    return {k: v for k, v in table.items() if k in known and not isinstance(v, dict)}
 
 
 def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueError:

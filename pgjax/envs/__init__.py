@@ -2,6 +2,16 @@
 
 from pgjax.envs.bandit import Bandit, BanditParams, RockPaperScissors, RPSParams
 from pgjax.envs.cartpole import CartPole, CartPoleParams
+from pgjax.envs.classic import (
+    Acrobot,
+    AcrobotParams,
+    MountainCar,
+    MountainCarContinuous,
+    MountainCarContinuousParams,
+    MountainCarParams,
+    Pendulum,
+    PendulumParams,
+)
 from pgjax.envs.core import Environment, EnvSpec, TabularModel, check_action, make_timestep
 from pgjax.envs.corridor import CorridorParams, ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld, GridworldParams
@@ -11,6 +21,8 @@ from pgjax.envs.tabular import TabularEnv
 from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimit, Wrapper
 
 __all__ = [
+    "Acrobot",
+    "AcrobotParams",
     "AliasedGridworld",
     "AutoReset",
     "Bandit",
@@ -26,6 +38,12 @@ __all__ = [
     "EpisodeStats",
     "Gridworld",
     "GridworldParams",
+    "MountainCar",
+    "MountainCarContinuous",
+    "MountainCarContinuousParams",
+    "MountainCarParams",
+    "Pendulum",
+    "PendulumParams",
     "RPSParams",
     "RockPaperScissors",
     "ShortCorridor",

@@ -20,6 +20,7 @@ import numpy as np
 
 from pgjax.envs.bandit import Bandit, RockPaperScissors
 from pgjax.envs.cartpole import CartPole
+from pgjax.envs.classic import Acrobot, MountainCar, MountainCarContinuous, Pendulum
 from pgjax.envs.core import Environment
 from pgjax.envs.corridor import ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld
@@ -272,5 +273,10 @@ register(
 )
 register("RockPaperScissors-v0", env_factory(RockPaperScissors, None))
 register("CartPole-v1", env_factory(CartPole, 500))
+register("Pendulum-v1", env_factory(Pendulum, 200))
+register("MountainCarContinuous-v0", env_factory(MountainCarContinuous, 999))
+register("MountainCar-v0", env_factory(MountainCar, 200))
+register("Acrobot-v1", env_factory(Acrobot, 500))
 for _probe in PROBES:
     register(_probe.name, env_factory(_probe, None))
+from pgjax.envs.brax import register_brax_envs; register_brax_envs()  # noqa: E402, E702, I001

@@ -1,0 +1,41 @@
+"""Learning on Pendulum-v1 with Gaussian policies: PPO solves it, A2C and REINFORCE with a
+baseline improve it well above a random policy (about -1,240 here)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import pgjax
+
+
+def _initial_return(result: pgjax.Result, iterations: int) -> float:
+    """Mean training return of the first iterations (the near-random initial policy)."""
+    first = np.asarray(result.metrics["episode_return"])[:, :iterations]
+    return float(np.nanmean(first))
+
+
+def test_ppo_solves_pendulum_for_three_seeds_under_vmap() -> None:
+    # Pendulum's PPO defaults (ENV_DEFAULTS): 16 x 128 steps, 10 epochs, lr 1e-3, 150k steps
+    result = pgjax.train("Pendulum-v1", "ppo", num_seeds=3, eval_episodes=20)
+    per_seed = np.asarray(result.eval_returns).mean(axis=1)
+    # measured: -160 to -170; a seed that failed to swing up would sit below -700
+    assert np.all(per_seed >= -250), per_seed
+
+
+def test_a2c_improves_pendulum_well_above_random() -> None:
+    result = pgjax.train("Pendulum-v1", "a2c", num_seeds=2, total_steps=1_500_000,
+                         eval_episodes=20)
+    per_seed = np.asarray(result.eval_returns).mean(axis=1)
+    start = _initial_return(result, 50)
+    assert start < -1000  # the starting policy is near-random
+    assert np.all(per_seed >= start + 300), (start, per_seed)
+
+
+def test_reinforce_with_baseline_improves_pendulum_well_above_random() -> None:
+    result = pgjax.train("Pendulum-v1", "reinforce_baseline", num_seeds=2,
+                         total_steps=800_000, eval_episodes=20)
+    per_seed = np.asarray(result.eval_returns).mean(axis=1)
+    start = _initial_return(result, 5)
+    assert start < -1000
+    # measured about -920 after 1M steps; 20 episodes' mean has a standard error near 40
+    assert np.all(per_seed >= start + 200), (start, per_seed)
