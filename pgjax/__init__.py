@@ -34,6 +34,7 @@ from pgjax.envs.core import make_timestep
 from pgjax.estimators import estimate_gradient
 from pgjax.export import export_policy
 from pgjax.nets import Network, make_policy, make_value
+from pgjax.render import render_episode
 from pgjax.testing import check_env
 from pgjax.trainer import Progress, TrainConfig, Trainer, TrainOutput
 from pgjax.types import EpisodeInfo, Learner, RunShape, TimeStep, Transition
@@ -83,6 +84,7 @@ __all__ = [
     "register_algo",
     "registered_algos",
     "registered_envs",
+    "render_episode",
     "returns",
     "rollout",
     "train",

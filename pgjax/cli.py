@@ -5,7 +5,11 @@ pgjax.make_trainer.
 
 pgjax train [--env NAME] [--algo NAME] [--seeds N] [--steps N] [--set KEY=VALUE ...]
 [--env-set KEY=VALUE ...] [--sweep KEY=V1,V2 ...] [--import MODULE] [--out DIR];
-pgjax envs; pgjax algos [NAME] [--env NAME].
+pgjax envs; pgjax algos [NAME] [--env NAME];
+pgjax render [--env NAME] [--env-set KEY=VALUE ...] [--steps N] [--seed S] [--out PATH.gif]
+[--overwrite] (one episode of a random policy as a GIF; `train --out` saves no policy
+parameters, so a trained policy is rendered from Python: pgjax.render_episode(env,
+policy=result)).
 """
 
 from __future__ import annotations
@@ -334,6 +338,27 @@ def cmd_algos(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_render(args: argparse.Namespace) -> int:
+    from pgjax.render import render_episode
+
+    import_modules(args.imports or [])
+    if args.seed < 0:
+        raise ValueError(f"--seed={args.seed} must be a non-negative integer")
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps={args.steps} must be at least 1")
+    out = args.out or f"{args.env.replace('/', '-')}-random-seed{args.seed}.gif"
+    result = render_episode(args.env, policy=None, path=out, seed=args.seed,
+                            max_steps=args.steps, frame_ms=args.frame_ms,
+                            overwrite=args.overwrite, renderer=args.renderer,
+                            env_options=parse_env_options(args.env_set or []) or None)
+    how = "terminated" if result.terminated else "cut at the step limit"
+    also = f" and {result.html_path}" if result.html_path is not None else ""
+    print(f"pgjax: {args.env}, random policy, seed {args.seed}: {result.num_steps} steps "
+          f"({how}), return {result.episode_return:.2f}; {result.num_frames} frames drawn "
+          f"with {result.renderer}; wrote {result.path}{also}")
+    return 0
+
+
 def _train_epilog(argv: Sequence[str]) -> str:
     """The settings of the algorithm named on the command line (or the default one)."""
     algo = DEFAULT_ALGO
@@ -353,6 +378,7 @@ def _train_epilog(argv: Sequence[str]) -> str:
 
 def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     from pgjax import __version__
+    from pgjax.render import RENDERERS
 
     parser = argparse.ArgumentParser(prog="pgjax", description=__doc__.split("\n")[0])
     parser.add_argument("--version", action="version", version=f"pgjax {__version__}")
@@ -389,7 +415,24 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     algos.add_argument("--env", default=None,
                        help="show the defaults that depend on this environment")
     algos.set_defaults(fn=cmd_algos)
-    for command in (train, envs, algos):
+    render = sub.add_parser("render", help="write one episode of a random policy as a GIF")
+    render.add_argument("--env", default=DEFAULT_ENV, help=f"environment (default {DEFAULT_ENV})")
+    render.add_argument("--env-set", action="extend", nargs="+", metavar="KEY=VALUE",
+                        dest="env_set", help="environment options, as for train")
+    render.add_argument("--steps", type=int, default=None,
+                        help="at most this many steps (default the time limit, else 1000)")
+    render.add_argument("--seed", type=int, default=0, help="seed of the episode (default 0)")
+    render.add_argument("--out", default=None,
+                        help="the GIF (default <env>-random-seed<seed>.gif here); for brax "
+                             "the HTML viewer is written beside it")
+    render.add_argument("--overwrite", action="store_true", help="replace existing files")
+    render.add_argument("--frame-ms", type=int, default=50, dest="frame_ms",
+                        help="milliseconds per frame (default 50)")
+    render.add_argument("--renderer", default="auto", choices=RENDERERS,
+                        help="how brax is drawn: MuJoCo's OpenGL renderer, pgjax's projection "
+                             "of the geoms, or the first that works (default auto)")
+    render.set_defaults(fn=cmd_render)
+    for command in (train, envs, algos, render):
         command.add_argument("--import", action="append", dest="imports", metavar="MODULE",
                              help="import a module that registers environments or algorithms")
     return parser
