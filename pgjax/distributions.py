@@ -150,9 +150,18 @@ class DiagGaussian:
         ``x``; ``[..., D]``."""
         return jnp.tanh(x) if self.squash else x
 
-    def entropy(self) -> Array:
-        """Entropy of the unsquashed Gaussian ``[...]``."""
-        return jnp.sum(self._log_std() + 0.5 * (1.0 + _LOG_2PI), axis=-1)
+    def entropy(self, noise: Array | None = None) -> Array:
+        """Entropy ``[...]``: of the Gaussian, or, for a squashed one given ``noise``
+        (standard normal ``[..., D]``), a one-sample reparameterised estimate of the
+        squashed action's entropy ``H(u) + E[log |da/du|]`` at ``u = mean + std noise``
+        (Brax's tanh-normal entropy; it penalises saturated actions, which ``H(u)``
+        alone rewards). Without ``noise`` a squashed one gives ``H(u)``."""
+        log_std = self._log_std()
+        h = jnp.sum(log_std + 0.5 * (1.0 + _LOG_2PI), axis=-1)
+        if self.squash and noise is not None:
+            u = self.mean + jnp.exp(log_std) * noise
+            h = h + jnp.sum(log1m_tanh_sq(u), axis=-1)
+        return h
 
     def mode(self) -> Array:
         """The mean ``[..., D]`` (pre-squash where ``squash``: ``tanh`` of it is the

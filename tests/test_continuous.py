@@ -185,3 +185,17 @@ def test_network_settings_build_brax_networks() -> None:
         math.sqrt(1 / 256), rel=0.05)
     dist = learner.distribution(state, jnp.ones((3, 2)))
     assert dist.squash and np.all(np.exp(np.asarray(dist.log_std)) >= 1e-3)
+
+
+def test_squashed_entropy_estimate_matches_the_numerical_entropy() -> None:
+    d = DiagGaussian(jnp.array([0.8]), jnp.array([math.log(1.5)]), squash=True)
+    a = jnp.linspace(-0.999999, 0.999999, 400001)[:, None]
+    logp = jax.vmap(d.log_prob_squashed)(a)
+    exact = float(-jnp.trapezoid(jnp.exp(logp) * logp, a[:, 0]))
+    n = 200_000
+    noise = jax.random.normal(jax.random.key(0), (n, 1))
+    samples = np.asarray(jax.vmap(d.entropy)(noise))
+    se = samples.std() / math.sqrt(n)
+    assert abs(samples.mean() - exact) < 4 * se + 1e-3, (samples.mean(), exact)
+    # the Gaussian's own entropy is larger: saturation is not free
+    assert float(d.entropy()) > exact + 0.1

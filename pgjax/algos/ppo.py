@@ -154,7 +154,9 @@ def actor_critic_loss(
     Args:
         params: parameters passed to ``apply_fn``.
         minibatch: ``obs[M, ...]``, ``action[M, ...]``, ``log_prob[M]`` (behaviour
-            policy), ``adv[M]``, ``target[M]`` (value targets) and ``value[M]`` (old values).
+            policy), ``adv[M]``, ``target[M]`` (value targets) and ``value[M]`` (old values);
+            for a squashed Gaussian policy also ``noise[M, D]`` (standard normal, for the
+            entropy estimate).
         hparams: coefficients and clip sizes.
         apply_fn: ``apply_fn(params, obs) -> (distribution, value[M])``.
         objective: ``"clip"``, ``"kl_penalty"`` or ``"a2c"`` (``-log pi(a|s) A``).
@@ -184,7 +186,10 @@ def actor_critic_loss(
         v_clip = old + jnp.clip(v - old, -hparams.value_clip_eps, hparams.value_clip_eps)
         v_loss = jnp.maximum(v_loss, (v_clip - minibatch["target"]) ** 2)
     v_loss = 0.5 * jnp.mean(v_loss)
-    entropy = jnp.mean(dist.entropy())
+    # a squashed Gaussian's entropy is estimated with the minibatch's noise (see
+    # DiagGaussian.entropy); other distributions have it in closed form
+    entropy = jnp.mean(dist.entropy(minibatch["noise"]) if "noise" in minibatch
+                       else dist.entropy())
     loss = pg_loss + hparams.value_coef * v_loss - hparams.entropy_coef * entropy
     clip_frac = jnp.mean(jnp.abs(ratio - 1.0) > hparams.clip_eps)
     return loss, {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy,
@@ -313,6 +318,9 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
             "target": targets.reshape(n),
             "value": values.reshape(n),
         }
+        if cfg.squash:  # one draw per update, fixed across its epochs
+            key, k_noise = jax.random.split(key)
+            flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
         frac = jnp.ones(())
         if cfg.anneal_lr:
             frac = linear_decay(state.num_updates, int(shape.num_iterations))
