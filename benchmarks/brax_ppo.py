@@ -1,0 +1,393 @@
+"""PPO on Brax: pgjax against brax.training's own PPO on the same work, in one run.
+
+Both systems train the same networks (Brax's defaults: policy 4 x 32, value 5 x 256, swish,
+lecun-uniform weights, tanh-normal actions with a softplus state-dependent std) with the
+same configuration (``CONFIGS``: brax's published inverted_pendulum settings, and a small
+budget of ant's settings on hopper), three seeds each, interleaved. brax.training collects
+``batch_size x num_minibatches`` unrolls of ``unroll_length`` steps from ``num_envs``
+environments per update and runs ``num_updates_per_batch`` epochs of ``num_minibatches``
+minibatches; pgjax's run takes the same number of environment steps per update
+(``num_steps = batch_size x num_minibatches x unroll_length / num_envs`` per environment),
+the same epochs and minibatch size, and the same number of updates. Both evaluate the
+stochastic policy on 128 fresh episodes after every update (brax's evaluator; pgjax's
+``Trainer.evaluate``); evaluation time is not training time on either side.
+
+Differences that remain (they are the point of pgjax, or cosmetic): pgjax computes GAE over
+the whole ``num_steps`` rollout rather than per ``unroll_length`` segment, bootstraps a
+timeout from the real last observation (brax by default treats it as the end of the
+episode: ``bootstrap_on_timeout=False``), starts each episode from a fresh reset (brax's
+``AutoResetWrapper`` restores the first state it drew for that environment), clips
+normalised observations at 10, and its entropy bonus is the Gaussian's closed form
+(brax samples the tanh-normal's). brax.training's ``jax.device_put_replicated`` was
+removed in jax 0.10: the benchmark gives it a stand-in that puts the replicated value on
+the local device, never a change in pgjax.
+
+Rows: ``system``, ``task``, ``config``, ``compile_s`` (brax: the first update's time less
+the median of the others, which is its compile), ``wall_s`` (training only), training
+``env_steps_per_s`` (steady state: brax's own ``training/sps`` of the updates after the
+first, pgjax's steps over training time), ``final_return`` (mean over seeds), per-seed
+lists, and the curves; ``ceiling`` rows time the bare environment step (random actions)
+through brax's API and through pgjax's adapter, the bound on either trainer's speed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import parse_args, write_rows  # noqa: E402
+
+import pgjax  # noqa: E402
+
+BRAX_NETWORKS = {
+    "hidden_sizes": (32,) * 4, "value_hidden_sizes": (256,) * 5, "activation": "swish",
+    "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True, "min_std": 1e-3,
+}
+# brax.training's names; pgjax's are derived in pgjax_settings
+CONFIGS: dict[str, dict[str, Any]] = {
+    "inverted_pendulum": {
+        "backend": "generalized", "num_timesteps": 2_000_000, "num_envs": 2048,
+        "batch_size": 1024, "num_minibatches": 32, "num_updates_per_batch": 4,
+        "unroll_length": 5, "discounting": 0.97, "learning_rate": 3e-4,
+        "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
+    },
+    # ant's published settings (4,096 envs, batch 2,048) scaled to a 2-core budget
+    "hopper": {
+        "backend": "generalized", "num_timesteps": 245_760, "num_envs": 512,
+        "batch_size": 256, "num_minibatches": 32, "num_updates_per_batch": 4,
+        "unroll_length": 5, "discounting": 0.97, "learning_rate": 3e-4,
+        "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
+    },
+}
+QUICK = {"num_timesteps": 2 * 64 * 4 * 5, "num_envs": 64, "batch_size": 64,
+         "num_minibatches": 4, "eval_every": 1}
+EVAL_EPISODES = 128
+EPISODE_LENGTH = 1000
+
+
+def steps_per_update(cfg: dict) -> int:
+    return cfg["batch_size"] * cfg["num_minibatches"] * cfg["unroll_length"]
+
+
+def num_updates(cfg: dict) -> int:
+    """Updates of a run: enough for ``num_timesteps``, rounded up to a multiple of
+    ``eval_every`` (brax.training runs ``num_evals - 1`` equal epochs between
+    evaluations, so both systems then do exactly this many updates)."""
+    every = cfg["eval_every"]
+    return every * -(-cfg["num_timesteps"] // (steps_per_update(cfg) * every))
+
+
+def pgjax_settings(cfg: dict) -> dict:
+    """pgjax's settings of a brax.training configuration (same steps per update, epochs,
+    minibatch size and number of updates)."""
+    per_env, rem = divmod(steps_per_update(cfg), cfg["num_envs"])
+    if rem:
+        raise ValueError(f"batch_size x num_minibatches x unroll_length must divide by "
+                         f"num_envs: {cfg}")
+    return {
+        "num_envs": cfg["num_envs"], "num_steps": per_env,
+        "total_steps": num_updates(cfg) * steps_per_update(cfg),
+        "num_epochs": cfg["num_updates_per_batch"], "num_minibatches": cfg["num_minibatches"],
+        "learning_rate": cfg["learning_rate"], "anneal_lr": False,
+        "gamma": cfg["discounting"], "gae_lambda": 0.95, "clip_eps": 0.3,
+        "entropy_coef": cfg["entropy_cost"], "value_coef": 0.5, "clip_value": False,
+        "max_grad_norm": 1e9,  # brax.training clips no gradient by default
+        "reward_scale": cfg["reward_scaling"], "normalize_observations": True,
+        "normalize_advantages": True, "eval_episodes": EVAL_EPISODES,
+        "eval_deterministic": False, "eval_max_steps": EPISODE_LENGTH, **BRAX_NETWORKS,
+    }
+
+
+def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
+    """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
+    evaluation."""
+    trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", {"backend": cfg["backend"]},
+                                     **pgjax_settings(cfg))
+    key = jax.random.key(seed)
+    t0 = time.perf_counter()
+    init = jax.jit(trainer.init).lower(key, hp).compile()
+    carry = init(key, hp)
+    every = cfg["eval_every"]
+    step = jax.jit(lambda c, h: trainer.run(c, h, every)).lower(carry, hp).compile()
+    evaluate = jax.jit(lambda k, s: trainer.evaluate(k, s)).lower(
+        key, carry.learner_state).compile()
+    compile_s = time.perf_counter() - t0
+    curve, train_s = [], 0.0
+    per = trainer.num_envs * trainer.num_steps
+    for i in range(trainer.num_iterations // every):
+        t1 = time.perf_counter()
+        carry, _ = step(carry, hp)
+        jax.block_until_ready(carry)
+        train_s += time.perf_counter() - t1
+        returns = evaluate(jax.random.fold_in(key, 10_000 + i), carry.learner_state)
+        curve.append((train_s, (i + 1) * every * per, float(jnp.mean(returns))))
+    steps = trainer.num_iterations * per
+    return {"compile_s": compile_s, "wall_s": train_s, "env_steps": steps,
+            "env_steps_per_s": steps / train_s, "final_return": curve[-1][2], "curve": curve}
+
+
+@contextlib.contextmanager
+def replicated_stand_in() -> Any:
+    """``jax.device_put_replicated`` (removed in jax 0.10) for brax.training: the value
+    with a leading axis of one per device, placed by an identity ``pmap`` so that it has
+    the sharding brax's ``pmap``-ed steps return (a plain ``device_put`` would make the
+    second update compile again for the other input sharding)."""
+    missing = not hasattr(jax, "device_put_replicated")
+    if missing:
+        def put(x: Any, devices: list) -> Any:
+            stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+            return jax.pmap(lambda v: v, devices=devices)(stacked)
+
+        jax.device_put_replicated = put  # type: ignore[attr-defined]
+    try:
+        yield
+    finally:
+        if missing:
+            del jax.device_put_replicated  # type: ignore[attr-defined]
+
+
+def run_brax(task: str, cfg: dict, seed: int) -> dict:
+    """One brax.training PPO run with the same work, evaluated after every update."""
+    with contextlib.redirect_stdout(sys.stderr):  # mujoco's import prints to stdout
+        from brax import envs
+        from brax.training.agents.ppo import train as ppo
+    env = envs.get_environment(task, backend=cfg["backend"])
+    points: list[tuple[int, dict]] = []
+
+    def progress(num_steps: int, metrics: dict) -> None:
+        points.append((int(num_steps), {k: float(v) for k, v in metrics.items()}))
+
+    with replicated_stand_in():
+        ppo.train(
+            environment=env, num_timesteps=num_updates(cfg) * steps_per_update(cfg),
+            num_evals=num_updates(cfg) // cfg["eval_every"] + 1,
+            episode_length=EPISODE_LENGTH,
+            num_envs=cfg["num_envs"], batch_size=cfg["batch_size"],
+            num_minibatches=cfg["num_minibatches"],
+            num_updates_per_batch=cfg["num_updates_per_batch"],
+            unroll_length=cfg["unroll_length"], discounting=cfg["discounting"],
+            learning_rate=cfg["learning_rate"], entropy_cost=cfg["entropy_cost"],
+            reward_scaling=cfg["reward_scaling"], normalize_observations=True,
+            num_eval_envs=EVAL_EPISODES, seed=seed, progress_fn=progress)
+    trained = [(s, m) for s, m in points if s > 0]
+    walls = np.diff([0.0] + [m["training/walltime"] for _, m in trained])
+    # brax's epochs compile on first use, and its second compiles again here (the
+    # replicated state comes back from pmap with another sharding): an epoch's time above
+    # the steady median counts as compilation
+    steady = float(np.median(walls[2:] if len(walls) > 2 else walls[-1:]))
+    excess = np.maximum(walls - steady, 0.0)
+    compile_s = float(excess.sum())
+    train_s = float(sum(walls)) - compile_s
+    steps = trained[-1][0]
+    sps = [m["training/sps"] for _, m in trained[2:]] or [steps / train_s]
+    curve, elapsed = [], 0.0
+    for (s, m), w, e in zip(trained, walls, excess, strict=True):
+        elapsed += float(w - e)
+        curve.append((elapsed, s, m["eval/episode_reward"]))
+    return {"compile_s": compile_s, "wall_s": train_s, "env_steps": steps,
+            "env_steps_per_s": float(np.median(sps)), "final_return": curve[-1][2],
+            "curve": curve}
+
+
+def ceiling_rows(task: str, cfg: dict, num_steps: int) -> list[dict]:
+    """Bare environment steps at the run's batch size, random actions: brax's API
+    (jit(vmap(env.step))) and pgjax's adapter (TimeLimit + AutoReset rollout)."""
+    with contextlib.redirect_stdout(sys.stderr):
+        from brax import envs
+    n = cfg["num_envs"]
+    benv = envs.get_environment(task, backend=cfg["backend"])
+    keys = jax.random.split(jax.random.key(0), n)
+    state = jax.vmap(benv.reset)(keys)
+
+    def brax_run(s: Any, k: jax.Array) -> Any:
+        def body(s: Any, k: jax.Array) -> tuple[Any, None]:
+            a = jax.random.uniform(k, (n, benv.action_size), minval=-1.0, maxval=1.0)
+            return jax.vmap(benv.step)(s, a), None
+
+        return jax.lax.scan(body, s, jax.random.split(k, num_steps))[0]
+
+    env, params = pgjax.make(f"brax/{task}", backend=cfg["backend"])
+    wrapped = pgjax.rollout.training_env(env)
+    carry = pgjax.rollout.reset_batch(jax.random.key(1), wrapped, params, n)
+    dim = env.action_space.shape[0]
+
+    def pgjax_run(c: Any, k: jax.Array) -> Any:
+        def act(key: jax.Array, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+            a = jax.random.uniform(key, (n, dim), minval=-1.0, maxval=1.0)
+            return a, jnp.zeros((n,))
+
+        return pgjax.rollout.rollout_stream(k, wrapped, params, act, c, num_steps)[0]
+
+    rows = []
+    for system, fn, init in (("brax.envs (jit vmap step)", brax_run, state),
+                             ("pgjax adapter (rollout_stream)", pgjax_run, carry)):
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(init, jax.random.key(2)).compile()
+        compile_s = time.perf_counter() - t0
+        jax.block_until_ready(compiled(init, jax.random.key(2)))
+        t1 = time.perf_counter()
+        jax.block_until_ready(compiled(init, jax.random.key(3)))
+        wall = time.perf_counter() - t1
+        rows.append({"system": system, "task": f"brax/{task}", "config": "ceiling",
+                     "compile_s": compile_s, "wall_s": wall,
+                     "env_steps_per_s": n * num_steps / wall})
+    return rows
+
+
+def update_ceiling_rows(task: str, cfg: dict) -> list[dict]:
+    """What one pgjax iteration of this configuration spends where: the rollout alone (the
+    policy acting, ``num_envs x num_steps`` brax steps) and the PPO update alone (epochs of
+    minibatch steps on the same networks, which both systems must do), each timed on its
+    own, and the steps per second an iteration could reach if only the rollout cost time."""
+    trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", {"backend": cfg["backend"]},
+                                     **pgjax_settings(cfg))
+    learner, wrapped = trainer.learner, trainer._wrapped
+    key = jax.random.key(0)
+    carry = jax.jit(trainer.init)(key, hp)
+    state = carry.learner_state
+
+    def rollout(c: Any, k: jax.Array) -> Any:
+        return pgjax.rollout.rollout_stream(
+            k, wrapped, trainer.env_params, lambda kk, o: learner.act(kk, state, o),
+            c.rollout, trainer.num_steps, learner.env_action)
+
+    times, out = {}, None
+    for name, fn, args in (("rollout", rollout, (carry, key)), ("update", None, None)):
+        if fn is None:
+            batch = out[1]
+            fn, args = (lambda b, k: learner.update(state, b, k, hp)), (batch, key)
+        t0 = time.perf_counter()
+        compiled = jax.jit(fn).lower(*args).compile()
+        compile_s = time.perf_counter() - t0
+        out = jax.block_until_ready(compiled(*args))
+        walls = []
+        for _ in range(3):
+            t1 = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            walls.append(time.perf_counter() - t1)
+        times[name] = (compile_s, float(np.median(walls)))
+    steps = trainer.num_envs * trainer.num_steps
+    rows = []
+    for name, (compile_s, wall) in times.items():
+        rows.append({"system": f"pgjax {name} alone", "task": f"brax/{task}",
+                     "config": "ceiling", "compile_s": compile_s, "wall_s": wall,
+                     "env_steps_per_s": steps / wall,
+                     "share_of_iteration": wall / sum(w for _, w in times.values())})
+    return rows
+
+
+def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
+    finals = [r["final_return"] for r in runs]
+    return {
+        "system": system, "task": f"brax/{task}",
+        "config": {**cfg, "seeds": len(runs)},
+        "compile_s": float(np.median([r["compile_s"] for r in runs])),
+        "wall_s": float(np.median([r["wall_s"] for r in runs])),
+        "env_steps_per_s": float(np.median([r["env_steps_per_s"] for r in runs])),
+        "env_steps_per_s_per_seed": [r["env_steps_per_s"] for r in runs],
+        "env_steps": runs[0]["env_steps"],
+        "final_return": float(np.mean(finals)), "final_return_std": float(np.std(finals)),
+        "final_return_per_seed": finals, "curves": [r["curve"] for r in runs],
+    }
+
+
+def plot(rows: list[dict], out: Path) -> None:
+    """Evaluation return against environment steps and against training time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trained = [r for r in rows if r.get("curves")]
+    tasks = sorted({r["task"] for r in trained})
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(11, 3.6 * len(tasks)), squeeze=False)
+    for row in trained:
+        i = tasks.index(row["task"])
+        curves = np.asarray(row["curves"], np.float64)  # [seeds, points, (time, steps, ret)]
+        for j, x in enumerate((curves[:, :, 1].mean(0), curves[:, :, 0].mean(0))):
+            ax = axes[i, j]
+            mean, std = curves[:, :, 2].mean(0), curves[:, :, 2].std(0)
+            ax.plot(x, mean, label=row["system"])
+            ax.fill_between(x, mean - std, mean + std, alpha=0.2)
+            ax.set_xlabel(("environment steps", "training time (s)")[j])
+            ax.set_ylabel("evaluation return")
+            ax.set_title(f"PPO on {row['task']}, same work")
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    target = out / "brax_ppo.png"
+    tmp = target.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(target)
+
+
+def main() -> None:
+    def extra(parser: Any) -> None:
+        parser.add_argument("--seeds", type=int, default=3)
+        parser.add_argument("--tasks", default=",".join(CONFIGS))
+        parser.add_argument("--ceilings-only", action="store_true",
+                            help="time only the ceiling rows and add them to the rows "
+                                 "already in OUT/brax_ppo.json")
+
+    args = parse_args(__doc__.split("\n")[0], extra)
+    tasks = ["inverted_pendulum"] if args.quick else args.tasks.split(",")
+    seeds = 1 if args.quick else args.seeds
+    out = Path(args.out)
+    rows: list[dict] = []
+    if args.ceilings_only:
+        import json
+
+        old = json.loads((out / "brax_ppo.json").read_text())
+        rows = [r for r in old if r["config"] != "ceiling"]
+        for task in tasks:
+            cfg = CONFIGS[task]
+            rows += ceiling_rows(task, cfg, pgjax_settings(cfg)["num_steps"])
+            rows += update_ceiling_rows(task, cfg)
+            rows += update_ceiling_rows(task, cfg)
+        write_rows(str(out), __file__, rows)
+        return
+    for task in tasks:
+        cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
+        runs: dict[str, list[dict]] = {"pgjax": [], "brax": []}
+        for seed in range(seeds):
+            for system, fn in (("brax", run_brax), ("pgjax", run_pgjax)):
+                r = fn(task, cfg, seed)
+                runs[system].append(r)
+                print(f"{task} seed {seed} {system}: {r['env_steps_per_s']:,.0f} steps/s, "
+                      f"compile {r['compile_s']:.1f} s, train {r['wall_s']:.1f} s, return "
+                      f"{r['final_return']:.1f}", flush=True)
+        pg = summarise("pgjax " + pgjax.__version__, task, cfg, runs["pgjax"])
+        bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
+        pg["speed_ratio_vs_brax"] = pg["env_steps_per_s"] / bx["env_steps_per_s"]
+        pg["return_minus_brax"] = pg["final_return"] - bx["final_return"]
+        rows += [pg, bx]
+        if not args.quick:  # two more compilations: not in the smoke run
+            rows += ceiling_rows(task, cfg, pgjax_settings(cfg)["num_steps"])
+            rows += update_ceiling_rows(task, cfg)
+        write_rows(str(out), __file__, rows)
+    plot(rows, out)
+    for row in rows:
+        extra_text = (f", ratio {row['speed_ratio_vs_brax']:.2f}"
+                      if "speed_ratio_vs_brax" in row else "")
+        kind = "ceiling" if row["config"] == "ceiling" else "train"
+        print(f"{row['task']} {row['system']} [{kind}]: "
+              f"{row['env_steps_per_s']:,.0f} steps/s{extra_text}"
+              + (f", return {row['final_return']:.1f}" if "final_return" in row else ""))
+
+
+def _brax_version() -> str:
+    from importlib.metadata import version
+
+    return version("brax")
+
+
+if __name__ == "__main__":
+    main()
