@@ -39,3 +39,17 @@ def test_reinforce_with_baseline_improves_pendulum_well_above_random() -> None:
     assert start < -1000
     # measured about -920 after 1M steps; 20 episodes' mean has a standard error near 40
     assert np.all(per_seed >= start + 200), (start, per_seed)
+
+
+def test_trpo_improves_pendulum_and_online_actor_critic_runs_on_it() -> None:
+    result = pgjax.train("Pendulum-v1", "trpo", num_seeds=2, total_steps=300_000,
+                         eval_episodes=20)
+    per_seed = np.asarray(result.eval_returns).mean(axis=1)
+    start = _initial_return(result, 3)
+    assert start < -1000
+    # measured: -216 and -464 (from about -1,230)
+    assert np.all(per_seed >= start + 400), (start, per_seed)
+    online = pgjax.train("Pendulum-v1", "actor_critic", total_steps=20_000, eval_episodes=4)
+    finite = [np.all(np.isfinite(np.asarray(v)[-10:])) for k, v in online.metrics.items()
+              if k not in ("episode_return", "episode_length")]
+    assert all(finite) and np.all(np.isfinite(online.eval_returns))

@@ -115,6 +115,7 @@ def main() -> None:
     out.mkdir(exist_ok=True)
     nbformat.write(build(CELLS_01), out / "01_policy_gradient_basics.ipynb")
     nbformat.write(build(CELLS_02), out / "02_cartpole_ppo.ipynb")
+    nbformat.write(build(CELLS_03), out / "03_continuous_control.ipynb")
 
 
 
@@ -163,6 +164,48 @@ for boot in (True, False):
     v0 = float(trainer.learner.value(res.state, start)[0])
     print(f"bootstrap_truncated={boot}: V(upright start) = {v0:6.1f} "
           f"(1/(1-gamma) = {1 / (1 - 0.99):.0f}; 50-step discounted sum = {(1 - 0.99**50) / 0.01:.1f})")'''),
+]
+
+CELLS_03 = [
+    ("md", "# Continuous control with pgjax\n\nPPO with a Gaussian policy on Pendulum-v1 "
+     "(pure JAX, gymnasium's dynamics) for several seeds in one call, then a Brax task "
+     "through pgjax's adapter, its learning curve, and an animated GIF of the trained "
+     "policy."),
+    ("code", SETUP),
+    ("md", "## 1. Pendulum-v1, four seeds in one compiled call\n\nPendulum's PPO defaults "
+     "(`pgjax algos ppo --env Pendulum-v1`): 16 envs x 128 steps, 10 epochs, learning rate "
+     "1e-3, gamma 0.95, normalised observations and scaled rewards. Torques are clipped to "
+     "[-2, 2] only at the environment; the learner keeps its own Gaussian sample."),
+    ("code", '''seeds = 4
+pend = pgjax.train("Pendulum-v1", "ppo", num_seeds=seeds, total_steps=scaled(150_000, 4096),
+                   eval_episodes=20)
+curves = pend.metrics["episode_return"]                         # [seeds, iterations]
+steps = pend.metrics["env_steps"].mean(0)
+mean, std = np.nanmean(curves, 0), np.nanstd(curves, 0)
+plt.plot(steps, mean); plt.fill_between(steps, mean - std, mean + std, alpha=0.3)
+plt.xlabel("environment steps"); plt.ylabel("episode return")
+plt.title(f"PPO on Pendulum-v1, {seeds} seeds"); plt.show()
+print("greedy return per seed:", pend.eval_returns.mean(1).round(1), "| a random policy: about -1240")'''),
+    ("md", "## 2. A Brax task\n\n`pgjax.make(\"brax/inverted_pendulum\")` wraps brax's "
+     "environment in pgjax's `TimeLimit` (1000 steps: a timeout is `truncated`, with the "
+     "real last observation) and `AutoReset` (every episode starts from a fresh reset). "
+     "The same PPO trains it; brax's physics takes a while to compile on a CPU."),
+    ("code", '''brax_run = pgjax.train("brax/inverted_pendulum", "ppo", env_options={"backend": "generalized"},
+                       num_envs=128, num_steps=32, total_steps=scaled(131_072, 8192),
+                       num_epochs=4, num_minibatches=8, learning_rate=1e-3, anneal_lr=False,
+                       gamma=0.97, normalize_observations=True, entropy_coef=1e-3,
+                       eval_episodes=16)
+plt.plot(brax_run.metrics["env_steps"], brax_run.metrics["episode_return"])
+plt.xlabel("environment steps"); plt.ylabel("episode return")
+plt.title("PPO on brax/inverted_pendulum"); plt.show()
+print("evaluation return:", float(brax_run.eval_returns.mean()), "(the maximum is 1000)")'''),
+    ("md", "## 3. Watch it\n\n`pgjax.render_episode` writes one episode of a policy to an "
+     "animated GIF (and, for Brax, brax's HTML viewer beside it)."),
+    ("code", '''from IPython.display import Image, display
+shown = pgjax.render_episode("brax/inverted_pendulum", policy=brax_run, path="inverted_pendulum.gif",
+                             max_steps=scaled(200, 20), overwrite=True)
+print(shown.num_frames, "frames, return", shown.episode_return, "| renderer:", shown.renderer)
+display(Image(filename=str(shown.path)))'''),
 ]
 
 
