@@ -319,7 +319,7 @@ def make_shared_actor_critic(
         observation_space, action_space: the spaces.
         hidden_sizes, activation, kernel_init: the torso.
         gaussian: the head of a ``Box`` action space (default: a learned state-free
-            log-std starting at 0).
+            log-std starting at 0); its ``action_dim`` is set from the space.
 
     Returns:
         A ``Network`` whose ``apply(params, obs[..., *obs_shape])`` is
@@ -332,7 +332,7 @@ def make_shared_actor_critic(
     if isinstance(action_space, Discrete):
         out = action_space.n
     else:
-        head = gaussian or GaussianHead(int(action_space.shape[0]))
+        head = (gaussian or GaussianHead(0))._replace(action_dim=int(action_space.shape[0]))
         _check_choice("policy_std", head.policy_std, POLICY_STDS)
         out = head.out_size
     module = _SharedMLP(tuple(int(h) for h in hidden_sizes), out, activation, kernel_init)

@@ -46,6 +46,21 @@ class Echo(Environment):
         return obs, make_timestep(obs, -jnp.sum(obs**2), False)
 
 
+def _learner(env: Echo, num_envs: int, num_steps: int, **config):
+    shape = pgjax.RunShape(num_envs=num_envs, num_steps=num_steps, num_iterations=1)
+    return make_actor_critic(env.spec, ActorCriticConfig(**config), shape)
+
+
+def _collect(env: Echo, learner, state, num_envs: int, num_steps: int):
+    """One streaming rollout of ``learner`` at ``state`` (keys 1 and 2), boundary map on."""
+    wrapped = training_env(env)
+    carry = reset_batch(jax.random.key(1), wrapped, None, num_envs)
+    _, batch = rollout_stream(jax.random.key(2), wrapped, None,
+                              lambda k, o: learner.act(k, state, o), carry, num_steps,
+                              learner.env_action)
+    return batch
+
+
 def test_tanh_gaussian_density_matches_change_of_variables_in_2d() -> None:
     mean = jnp.array([0.4, -1.1])
     log_std = jnp.log(jnp.array([0.7, 1.3]))
@@ -94,19 +109,14 @@ def test_log_prob_stays_finite_where_tanh_saturates() -> None:
 
 
 def test_extreme_log_std_gives_no_nan_through_a_gradient_step() -> None:
-    env, params = Echo(), None
-    shape = pgjax.RunShape(num_envs=4, num_steps=8, num_iterations=2)
-    learner = make_actor_critic(env.spec, ActorCriticConfig(num_minibatches=2), shape)
+    env = Echo()
+    learner = _learner(env, 4, 8, num_minibatches=2)
     h = ActorCriticHParams()
-    wrapped = training_env(env)
     for extreme in (1e4, -1e4, 50.0, -50.0):
         state = learner.init(jax.random.key(0), h)
         pol = dict(state.params["policy"], log_std=jnp.full((2,), extreme))
         state = state._replace(params=dict(state.params, policy=pol))
-        carry = reset_batch(jax.random.key(1), wrapped, params, 4)
-        _, batch = rollout_stream(jax.random.key(2), wrapped, params,
-                                  lambda k, o, s=state: learner.act(k, s, o), carry, 8,
-                                  learner.env_action)
+        batch = _collect(env, learner, state, 4, 8)
         assert np.all(np.isfinite(np.asarray(batch.log_prob)))
         new, metrics = learner.update(state, batch, jax.random.key(3), h)
         leaves = jax.tree.leaves(new.params) + list(metrics.values())
@@ -117,14 +127,9 @@ def test_extreme_log_std_gives_no_nan_through_a_gradient_step() -> None:
 
 def test_clipping_at_the_boundary_leaves_the_stored_log_prob_unchanged() -> None:
     env = Echo(-0.5, 0.5)
-    shape = pgjax.RunShape(num_envs=64, num_steps=4, num_iterations=1)
-    learner = make_actor_critic(env.spec, ActorCriticConfig(init_log_std=1.0), shape)
+    learner = _learner(env, 64, 4, init_log_std=1.0)
     state = learner.init(jax.random.key(0), ActorCriticHParams())
-    wrapped = training_env(env)
-    carry = reset_batch(jax.random.key(1), wrapped, None, 64)
-    _, batch = rollout_stream(jax.random.key(2), wrapped, None,
-                              lambda k, o: learner.act(k, state, o), carry, 4,
-                              learner.env_action)
+    batch = _collect(env, learner, state, 64, 4)
     stored = np.asarray(batch.action)
     received = np.asarray(batch.final_obs)  # Echo reports the action it got
     assert np.mean(np.abs(stored) > 0.5) > 0.3  # std e^1: most samples leave the box
@@ -142,15 +147,9 @@ def test_squashed_actions_are_scaled_into_the_bounds() -> None:
     np.testing.assert_allclose(np.asarray(to_env(u)), [[0.0, 2.0], [-2.0, 2 * np.tanh(0.5)]],
                                rtol=1e-6)
     env = Echo(-2.0, 2.0)
-    shape = pgjax.RunShape(num_envs=16, num_steps=4, num_iterations=1)
-    learner = make_actor_critic(env.spec, ActorCriticConfig(squash=True, init_log_std=2.0),
-                                shape)
+    learner = _learner(env, 16, 4, squash=True, init_log_std=2.0)
     state = learner.init(jax.random.key(0), ActorCriticHParams())
-    wrapped = training_env(env)
-    carry = reset_batch(jax.random.key(1), wrapped, None, 16)
-    _, batch = rollout_stream(jax.random.key(2), wrapped, None,
-                              lambda k, o: learner.act(k, state, o), carry, 4,
-                              learner.env_action)
+    batch = _collect(env, learner, state, 16, 4)
     np.testing.assert_allclose(np.asarray(batch.final_obs),
                                2.0 * np.tanh(np.asarray(batch.action)), rtol=1e-5, atol=1e-6)
 

@@ -166,13 +166,18 @@ class NetworkSettings:
                            "bounds (a bounded Box); without it actions are clipped to the "
                            "bounds at the environment")
 
+    def gaussian_head(self) -> GaussianHead:
+        """The Gaussian head these settings describe (``action_dim`` 0: the network
+        factories fill in the action space's)."""
+        return GaussianHead(0, self.policy_std, self.init_log_std, self.min_std, self.squash)
+
 
 def policy_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp",
                    min_prob: float = 0.0, init_weights: Any = None) -> Network:
     """The policy network that ``cfg`` describes for ``spec`` (``make_policy``)."""
-    head = GaussianHead(0, cfg.policy_std, cfg.init_log_std, cfg.min_std, cfg.squash)
     return make_policy(spec.observation_space, spec.action_space, kind, cfg.hidden_sizes,
-                       cfg.activation, min_prob, init_weights, cfg.kernel_init, head)
+                       cfg.activation, min_prob, init_weights, cfg.kernel_init,
+                       cfg.gaussian_head())
 
 
 def value_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp") -> Network:

@@ -34,8 +34,7 @@ from pgjax.algos.common import (
 )
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.envs.spaces import Discrete
-from pgjax.nets import GaussianHead, Network, make_shared_actor_critic
+from pgjax.nets import Network, make_shared_actor_critic
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
 from pgjax.returns import (
     batch_advantages_and_targets,
@@ -218,12 +217,9 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
     dummy = spec.observation_space.dummy()
     if cfg.shared_network:
         env_action = learner_env_action(cfg, spec)  # raises for squash on an unbounded Box
-        head = GaussianHead(0, cfg.policy_std, cfg.init_log_std, cfg.min_std, cfg.squash)
-        if not isinstance(spec.action_space, Discrete):
-            head = head._replace(action_dim=int(spec.action_space.shape[0]))
         shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
                                           cfg.hidden_sizes, cfg.activation, cfg.kernel_init,
-                                          head)
+                                          cfg.gaussian_head())
         policy = Network(shared.init, lambda p, o: shared.apply(p, o)[0])
         value = Network(shared.init, lambda p, o: shared.apply(p, o)[1])
     else:
