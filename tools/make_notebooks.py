@@ -7,9 +7,28 @@ from pathlib import Path
 import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
-SETUP = '''import importlib.util, subprocess, sys
-if importlib.util.find_spec("pgjax") is None:  # in Colab: install pgjax first
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "pgjax"], check=True)
+# A fresh kernel (Colab) installs this project, never PyPI's "pgjax" (an unrelated package):
+# from the checkout the notebook sits in, else from the git URL in $PGJAX_REPO.
+INSTALL = '''import importlib, importlib.util, os, subprocess, sys
+from pathlib import Path
+if importlib.util.find_spec("pgjax") is None:  # a fresh kernel: install pgjax-rl (import pgjax)
+    pip = [sys.executable, "-m", "pip", "install", "-q"]
+    here = Path.cwd().resolve()
+    root = next((d for d in (here, *here.parents) if (d / "pyproject.toml").is_file()
+                 and 'name = "pgjax-rl"' in (d / "pyproject.toml").read_text()), None)
+    if root is not None:                      # this notebook sits in a checkout
+        subprocess.run([*pip, "-e", str(root)], check=True)
+        sys.path.insert(0, str(root))         # an editable install is seen only after a restart
+    elif os.environ.get("PGJAX_REPO"):        # e.g. https://github.com/OWNER/REPO.git
+        url = os.environ["PGJAX_REPO"].removeprefix("git+")
+        subprocess.run([*pip, f"pgjax-rl @ git+{url}"], check=True)
+    else:
+        raise RuntimeError("pgjax is not installed. Clone the pgjax-rl repository and open this "
+                           "notebook from inside the clone, or set PGJAX_REPO to its git URL "
+                           "(os.environ['PGJAX_REPO'] = '...') and run this cell again.")
+    importlib.invalidate_caches()'''
+
+SETUP = INSTALL + '''
 
 import os
 import numpy as np
