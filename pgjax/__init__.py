@@ -4,7 +4,7 @@ Public names only; see the README for a tour. ``pgjax.train`` is the one-call en
 point; ``pgjax.make_trainer`` gives the pure function underneath.
 """
 
-from pgjax import callbacks, estimators, exact, returns, rollout, search, writers
+from pgjax import callbacks, estimators, exact, loggers, returns, rollout, runs, search, writers
 from pgjax.algos import (
     AlgoSpec,
     ReinforceConfig,
@@ -34,10 +34,19 @@ from pgjax.envs.core import make_timestep
 from pgjax.estimators import estimate_gradient
 from pgjax.export import export_policy
 from pgjax.nets import Network, make_policy, make_value
+from pgjax.policies import LoadedPolicy, load_policy
 from pgjax.render import render_episode
+from pgjax.runs import TrainingInterrupted
 from pgjax.search import Searcher, run_search, search_algo
 from pgjax.testing import check_env
-from pgjax.trainer import Progress, SearchTrainConfig, TrainConfig, Trainer, TrainOutput
+from pgjax.trainer import (
+    NonFiniteError,
+    Progress,
+    SearchTrainConfig,
+    TrainConfig,
+    Trainer,
+    TrainOutput,
+)
 from pgjax.types import EpisodeInfo, Learner, RunShape, TimeStep, Transition
 
 __version__ = "0.2.0.dev0"
@@ -54,7 +63,9 @@ __all__ = [
     "EpisodeInfo",
     "EpisodeStats",
     "Learner",
+    "LoadedPolicy",
     "Network",
+    "NonFiniteError",
     "Progress",
     "ReinforceConfig",
     "ReinforceHParams",
@@ -67,16 +78,19 @@ __all__ = [
     "TrainConfig",
     "TrainOutput",
     "Trainer",
+    "TrainingInterrupted",
     "Transition",
     "Wrapper",
     "callbacks",
     "check_env",
+    "env_factory",
     "estimate_gradient",
     "estimators",
     "exact",
     "export_policy",
-    "env_factory",
     "get_algo",
+    "load_policy",
+    "loggers",
     "make",
     "make_policy",
     "make_reinforce",
@@ -91,6 +105,7 @@ __all__ = [
     "returns",
     "rollout",
     "run_search",
+    "runs",
     "search",
     "search_algo",
     "train",

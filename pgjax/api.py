@@ -15,9 +15,10 @@ configuration (the same seeds across configurations).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -46,6 +47,12 @@ from pgjax.trainer import (
     sweep_grid,
 )
 from pgjax.types import Array, Learner, PRNGKey, RunShape
+
+if TYPE_CHECKING:
+    from pgjax.runs import MetricLogger
+
+DEFAULT_ENV = "CartPole-v1"
+DEFAULT_ALGO = "ppo"
 
 EnvArg = str | tuple[Environment, Any]
 AlgoArg = str | AlgoSpec
@@ -188,6 +195,7 @@ class Result:
         self.combos = combos
         self.num_runs = num_runs
         self.batched = batched
+        self.run_dir: Path | None = None  # the run folder, with train(out=...)
 
     def _state_of(self, run: int) -> Any:
         if not self.batched:
@@ -250,24 +258,43 @@ def run_keys(seed: int, num_seeds: int, num_configs: int = 1) -> PRNGKey:
     return jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
 
 
-def train(env: EnvArg = "CartPole-v1", algo: AlgoArg = "ppo", *, seed: int = 0,
-          num_seeds: int = 1, sweep: Mapping[str, list[float]] | None = None,
+def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int | None = None,
+          num_seeds: int | None = None, sweep: Mapping[str, list[float]] | None = None,
           callback: Callable[[Progress], None] | None = None,
           env_options: Mapping[str, Any] | None = None, num_chunks: int = 20,
-          **settings: Any) -> Result:
+          out: str | Path | None = None, overwrite: bool = False,
+          resume: str | Path | None = None, checkpoint_every: int | None = None,
+          keep_checkpoints: int = 3, loggers: Sequence[MetricLogger] = (),
+          stop_on_nonfinite: bool = True, **settings: Any) -> Result:
     """Train ``algo`` on ``env``: validate, compile once, run, evaluate.
 
     Args:
-        env: a registered environment name or an ``(env, params)`` pair.
-        algo: a registered algorithm name or an ``AlgoSpec``.
-        seed: the first seed; run ``i`` uses ``jax.random.key(seed + i)``.
-        num_seeds: seeds run at once under ``vmap`` (per configuration).
+        env: a registered environment name or an ``(env, params)`` pair (default
+            ``"CartPole-v1"``).
+        algo: a registered algorithm name or an ``AlgoSpec`` (default ``"ppo"``).
+        seed: the first seed (default 0); run ``i`` uses ``jax.random.key(seed + i)``.
+        num_seeds: seeds run at once under ``vmap`` (per configuration; default 1).
         sweep: ``{hyperparameter: [values]}``: a grid of numeric hyperparameters, every
             configuration with ``num_seeds`` seeds, all in one compiled call.
         callback: called with ``Progress`` before compiling and between compiled chunks
-            (``pgjax.callbacks.ProgressBar()`` shows a bar); ``None`` runs in one chunk.
+            (``pgjax.callbacks.ProgressBar()`` shows a bar); with neither a callback nor a
+            run folder the run is one chunk.
         env_options: options for ``pgjax.make`` with a registered name.
-        num_chunks: about how many chunks to report progress after.
+        num_chunks: about how many chunks to report progress (and checkpoint) after.
+        out: a run folder to write (``config.json``, metrics appended after every chunk,
+            checkpoints, the final policies, ``summary.json``; see ``pgjax.runs``).
+        overwrite: replace a run already in ``out`` (moved aside first, removed once this
+            run completes).
+        resume: a run folder to continue from its last checkpoint, with its own settings;
+            the metrics and parameters equal those of the run had it never stopped.
+            Arguments given besides must equal the run's.
+        checkpoint_every: iterations between checkpoints (at chunk boundaries; default a
+            quarter of the run); the end and a Ctrl-C always write one.
+        keep_checkpoints: how many checkpoints a run folder keeps.
+        loggers: where the metric rows go besides the files (``pgjax.loggers``).
+        stop_on_nonfinite: stop with ``NonFiniteError`` (naming the iteration, the metric
+            and the last good checkpoint) when a learner metric or parameter becomes NaN
+            or infinite.
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos
             NAME``); ``total_steps`` is the budget of environment steps.
 
@@ -275,13 +302,36 @@ def train(env: EnvArg = "CartPole-v1", algo: AlgoArg = "ppo", *, seed: int = 0,
         A ``Result``.
 
     Raises:
-        ValueError: for any bad setting, before anything is compiled.
+        ValueError: for any bad setting, folder or resume, before anything is compiled.
+        NonFiniteError: the run went non-finite (``stop_on_nonfinite``).
+        TrainingInterrupted: Ctrl-C stopped a run with a folder at a chunk boundary, after
+            writing a checkpoint (a ``KeyboardInterrupt``).
     """
+    if resume is not None:
+        if out is not None and Path(out).resolve() != Path(resume).resolve():
+            raise ValueError(f"out={str(out)!r} and resume={str(resume)!r} differ: a resumed "
+                             "run writes into its own folder")
+        recorded = resume_settings(resume, env, algo, seed, num_seeds, sweep, env_options,
+                                   settings)
+        env, algo = recorded["env"], recorded["algo"]
+        seed, num_seeds = recorded["seed"], recorded["num_seeds"]
+        sweep, env_options = recorded["sweep"], recorded["env_options"]
+        settings = {k: v for k, v in recorded.items() if k not in RUN_KEYS}
+    env = DEFAULT_ENV if env is None else env
+    algo = DEFAULT_ALGO if algo is None else algo
+    seed = 0 if seed is None else seed
+    num_seeds = 1 if num_seeds is None else num_seeds
     if isinstance(num_seeds, bool) or not isinstance(num_seeds, int | np.integer) \
             or num_seeds < 1:
         raise ValueError(f"num_seeds={num_seeds!r} is not allowed: a positive integer")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed={seed!r} is not allowed: a non-negative integer")
+    for name, value, least in (("keep_checkpoints", keep_checkpoints, 1),
+                               ("checkpoint_every", checkpoint_every, 1),
+                               ("num_chunks", num_chunks, 1)):
+        if value is not None and (isinstance(value, bool) or not isinstance(
+                value, int | np.integer) or value < least):
+            raise ValueError(f"{name}={value!r} is not allowed: an integer of at least {least}")
     sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
     num_runs = math.prod(len(v) for v in sweep_values.values()) * int(num_seeds)
     built = build(env, algo, env_options, num_runs, **settings)
@@ -296,10 +346,153 @@ def train(env: EnvArg = "CartPole-v1", algo: AlgoArg = "ppo", *, seed: int = 0,
         key: PRNGKey = run_keys(seed, num_seeds, len(combos))
     else:
         program, key = built.trainer, jax.random.key(int(seed))
-    out, timing = drive(program, key, hparams, callback, num_chunks)
     config = run_config(built.env_name or built.trainer.env.name, built.algo_name, seed,
                         num_seeds, sweep_values, built.env_options, built.settings)
-    return Result(out, timing, built, hparams, config, combos, num_runs, batched)
+    if out is None and resume is None:
+        result_out, timing = drive(program, key, hparams, callback, num_chunks,
+                                   stop_on_nonfinite=stop_on_nonfinite)
+        return Result(result_out, timing, built, hparams, config, combos, num_runs, batched)
+    return _train_in_folder(program, key, hparams, built, config, combos, num_runs, batched,
+                            callback, num_chunks, out, overwrite, resume, checkpoint_every,
+                            keep_checkpoints, loggers, stop_on_nonfinite)
+
+
+def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
+                     built: Built, config: dict[str, Any], combos: list[dict[str, float]],
+                     num_runs: int, batched: bool,
+                     callback: Callable[[Progress], None] | None, num_chunks: int,
+                     out: str | Path | None, overwrite: bool, resume: str | Path | None,
+                     checkpoint_every: int | None, keep_checkpoints: int,
+                     loggers: Sequence[MetricLogger], stop_on_nonfinite: bool) -> Result:
+    """``train`` with a run folder: files after every chunk, checkpoints, resume."""
+    from pgjax.runs import (
+        InterruptFlag,
+        RunFolder,
+        discard_replaced,
+        finished_summary,
+        load_checkpoint,
+        prepare_run_dir,
+    )
+    from pgjax.trainer import Resume, chunk_length
+    from pgjax.writers import write_json
+
+    trainer = built.trainer
+    iterations = program.num_iterations
+    point: Resume | None = None
+    last = None
+    if resume is not None:
+        path = Path(resume)
+        abstract = jax.eval_shape(program.init, key, hparams)
+        carry, metrics, meta, step = load_checkpoint(path / "checkpoints", abstract)
+        if int(meta.get("num_iterations", -1)) != iterations:
+            raise ValueError(f"the checkpoint of {str(path)!r} is of a run of "
+                             f"{meta.get('num_iterations')} iterations, not {iterations}")
+        chunk = int(meta["chunk"])
+        point = Resume(carry, step, metrics, chunk, float(meta.get("elapsed_s", 0.0)))
+        last = path / "checkpoints" / str(step)
+    else:
+        assert out is not None
+        path, _ = prepare_run_dir(out, overwrite)
+        write_json(path / "config.json", config)
+        chunk = chunk_length(iterations, num_chunks)
+    every = checkpoint_every or max(chunk, iterations // 4)
+    meta = {"num_iterations": iterations, "chunk": chunk, "num_runs": num_runs,
+            "env": config["env"], "algo": config["algo"]}
+    interrupt = InterruptFlag()
+    folder = RunFolder(path, program, trainer.steps_per_iteration, every, keep_checkpoints,
+                       meta, loggers, interrupt)
+    folder.start(point, last)
+    try:
+        with interrupt.installed():
+            result_out, timing = drive(program, key, hparams, callback, num_chunks,
+                                       chunk=chunk, resume=point, hooks=folder,
+                                       stop_on_nonfinite=stop_on_nonfinite)
+    finally:
+        folder.close()
+    result = Result(result_out, timing, built, hparams, config, combos, num_runs, batched)
+    result.run_dir = path
+    save_run_policies(path, result)
+    folder.write_summary(finished_summary(result_out, num_runs, result.timing, iterations))
+    discard_replaced(path)
+    return result
+
+
+def save_run_policies(path: Path, result: Result) -> None:
+    """Each run's final policy into ``path/policy/run-<i>`` (``pgjax.load_policy``)."""
+    from pgjax.policies import save_policy
+
+    description = {key: result.config.get(key) for key in ("env", "algo", "env_options")}
+    description["settings"] = {k: v for k, v in result.config.items() if k not in RUN_KEYS}
+    for run in range(result.num_runs):
+        save_policy(path / "policy" / f"run-{run}", result.trainer.learner,
+                    result._state_of(run), {**description, "run": run})
+
+
+RUN_KEYS = ("env", "algo", "seed", "num_seeds", "sweep", "env_options")
+
+
+def read_run_config(path: str | Path) -> dict[str, Any]:
+    """The ``config.json`` of a run folder.
+
+    Raises:
+        ValueError: ``path`` is not a run folder (no folder, no or a broken config.json,
+            no checkpoint).
+    """
+    import json
+
+    folder = Path(path)
+    if not folder.is_dir():
+        raise ValueError(f"resume={str(path)!r} is not a run folder: no such folder")
+    file = folder / "config.json"
+    if not file.is_file():
+        raise ValueError(f"resume={str(path)!r} is not a run folder: it has no config.json")
+    try:
+        config = json.loads(file.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"resume={str(path)!r}: config.json cannot be read: {exc}") from exc
+    if not isinstance(config, dict) or not all(k in config for k in ("env", "algo")):
+        raise ValueError(f"resume={str(path)!r}: config.json is not a run's configuration")
+    if not (folder / "checkpoints").is_dir():
+        raise ValueError(f"resume={str(path)!r} has no checkpoints/ folder: it was not "
+                         "written by pgjax.train(out=...) or pgjax train")
+    return config
+
+
+def resume_settings(path: str | Path, env: Any, algo: Any, seed: int | None,
+                    num_seeds: int | None, sweep: Mapping[str, Any] | None,
+                    env_options: Mapping[str, Any] | None, settings: Mapping[str, Any]
+                    ) -> dict[str, Any]:
+    """The recorded configuration of the run folder ``path``, after checking that whatever
+    was also given (``None``: not given) equals it.
+
+    Raises:
+        ValueError: not a run folder, or a given value differs from the run's (naming it).
+    """
+    from pgjax.writers import json_safe
+
+    config = read_run_config(path)
+    where = f"resume={str(path)!r} is a run of {config['algo']} on {config['env']}"
+    if env is not None:
+        name = env if isinstance(env, str) else getattr(env[0], "name", env)
+        if name != config["env"]:
+            raise ValueError(f"{where}, not on {name!r}: resume it without env, or train "
+                             "a new run")
+    if algo is not None:
+        name = algo if isinstance(algo, str) else _resolve_algo(algo)[1]
+        if name != config["algo"]:
+            raise ValueError(f"{where}, not of {name!r}: resume it without algo, or train a "
+                             "new run")
+    given = {"seed": seed, "num_seeds": num_seeds, "sweep": sweep or None,
+             "env_options": env_options or None, **settings}
+    for key, value in given.items():
+        if value is None and key in RUN_KEYS:
+            continue
+        if key not in config:
+            raise ValueError(f"{where}, which has no setting {key!r}")
+        if json_safe(value) != json_safe(config[key]):
+            raise ValueError(f"{where} with {key}={config[key]!r}, not {value!r}: a resumed "
+                             "run continues with its own settings")
+    return config
 
 
 def run_config(env: str, algo: str, seed: int, num_seeds: int,
@@ -311,5 +504,5 @@ def run_config(env: str, algo: str, seed: int, num_seeds: int,
             "env_options": dict(env_options) if env_options else None, **settings}
 
 
-__all__ = ["Result", "make_trainer", "run_config", "run_keys", "train"]
+__all__ = ["Result", "make_trainer", "read_run_config", "run_config", "run_keys", "train"]
 

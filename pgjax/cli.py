@@ -141,7 +141,7 @@ def enable_compile_cache() -> Path | None:
     return path
 
 
-RUN_KEYS = ("env", "algo", "seed", "num_seeds", "sweep", "env_options")
+from pgjax.api import RUN_KEYS  # noqa: E402  (the keys of pgjax.train besides settings)
 
 
 @dataclass
@@ -272,18 +272,44 @@ def _mean(x: np.ndarray) -> float | None:
     return float(np.mean(x)) if x.size else None
 
 
+def make_loggers(args: argparse.Namespace, out: Path, config: dict[str, Any], num_runs: int
+                 ) -> list[Any]:
+    """``--tensorboard`` (event files in ``out/tensorboard/run-<i>``) and ``--wandb``
+    (one W&B run per seed; ``WANDB_MODE=offline`` logs without a network)."""
+    from pgjax.loggers import TensorBoardLogger, WandbLogger
+
+    loggers: list[Any] = []
+    if args.tensorboard:
+        loggers.append(TensorBoardLogger(out / "tensorboard", num_runs))
+    if args.wandb:
+        loggers.append(WandbLogger(project=args.wandb_project, run_name=out.name,
+                                   config=config, dir=out, num_runs=num_runs))
+    return loggers
+
+
+def _resume_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The run a ``--resume`` continues: its recorded settings, after refusing flags that
+    would change them (``--env``, ``--algo``, ``--seeds``, ``--seed`` must match)."""
+    from pgjax.api import resume_settings
+
+    changes = [flag for flag, value in (("--config", args.config), ("--set", args.set),
+                                        ("--sweep", args.sweep), ("--env-set", args.env_set),
+                                        ("--steps", args.steps), ("--out", args.out))
+               if value]
+    if changes:
+        raise ValueError(f"--resume {args.resume!r} continues a run with its own settings; "
+                         f"{', '.join(changes)} cannot be given with it")
+    return resume_settings(args.resume, args.env, args.algo, args.seed, args.seeds, None,
+                           None, {})
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     import pgjax
     from pgjax.api import run_config
     from pgjax.callbacks import ProgressBar
-    from pgjax.writers import (
-        metrics_rows,
-        plot_training_run,
-        unique_run_dir,
-        write_csv,
-        write_json,
-        write_jsonl,
-    )
+    from pgjax.runs import TrainingInterrupted, prepare_run_dir
+    from pgjax.trainer import NonFiniteError
+    from pgjax.writers import plot_training_run, unique_run_dir, write_json
 
     # Everything is parsed and checked before anything is compiled or written.
     if args.no_cache:
@@ -293,13 +319,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         enable_compile_cache()
     import_modules(args.imports or [])
-    file = load_config_file(args.config) if args.config else RunFile()
+    if args.resume:
+        recorded = _resume_args(args)
+        file = RunFile(recorded["env"], recorded["algo"], recorded["seed"],
+                       recorded["num_seeds"], recorded.get("sweep") or {},
+                       recorded.get("env_options") or {},
+                       {k: v for k, v in recorded.items() if k not in RUN_KEYS})
+        args.env, args.algo, args.seed, args.seeds = None, None, None, None
+    else:
+        file = load_config_file(args.config) if args.config else RunFile()
     args.env = args.env or file.env or DEFAULT_ENV
     args.algo = args.algo or file.algo or DEFAULT_ALGO
     args.seeds = file.num_seeds if args.seeds is None else args.seeds
     args.seed = file.seed if args.seed is None else args.seed
     algo = pgjax.get_algo(args.algo)
-    if file.settings:
+    if file.settings and not args.resume:
         check_file_settings(args.config, file.settings, algo, args.algo)
     settings = {**file.settings, **parse_settings(args.set or [], algo, args.algo)}
     if args.steps is not None:
@@ -314,6 +348,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--seeds={args.seeds} must be at least 1")
     if args.seed < 0:
         raise ValueError(f"--seed={args.seed} must be a non-negative integer")
+    for flag, value in (("--checkpoint-every", args.checkpoint_every),
+                        ("--keep-checkpoints", args.keep_checkpoints)):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag}={value} must be at least 1")
     sweeps = {**file.sweep, **parse_sweeps(args.sweep or [])}
     num_runs = math.prod(len(v) for v in sweeps.values()) * args.seeds
     trainer, hparams = pgjax.make_trainer(args.env, args.algo, env_options or None,
@@ -323,17 +361,19 @@ def cmd_train(args: argparse.Namespace) -> int:
         from pgjax.trainer import sweep_grid
 
         _, combos = sweep_grid(hparams, sweeps, args.seeds)
-    if args.out:
-        out = Path(args.out)
-        if (out / "metrics.jsonl").exists() and not args.overwrite:
-            raise ValueError(f"--out {str(out)!r} already holds a run (metrics.jsonl); choose "
-                             "another folder or pass --overwrite")
-        out.mkdir(parents=True, exist_ok=True)
-    else:
-        out = unique_run_dir("runs", f"{args.env}-{args.algo}-seed{args.seed}")
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
                         trainer.settings)
-    write_json(out / "config.json", config)
+    if args.resume:
+        out = Path(args.resume)
+    elif args.out:
+        out = Path(args.out)
+        out, moved = prepare_run_dir(out, args.overwrite)  # refused, or the old run moved aside
+        if moved is not None:
+            print(f"pgjax: the run that was in {out} is moved to {moved} (removed when this "
+                  "run completes)", file=sys.stderr)
+    else:
+        out = unique_run_dir("runs", f"{args.env}-{args.algo}-seed{args.seed}")
+    loggers = make_loggers(args, out, config, num_runs)
     steps = trainer.num_iterations * trainer.steps_per_iteration
     budget = trainer.settings.get("total_steps", steps)
     rounded = f" (total_steps {budget:,} rounded up to whole rollouts)" if steps != budget \
@@ -346,16 +386,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         shape = (f"{trainer.num_iterations} iterations of {trainer.num_envs} envs x "
                  f"{trainer.num_steps} steps = {steps:,} steps per run{rounded}")
+    verb = "resuming" if args.resume else "output"
     print(f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
-          f"seed(s), {shape}; output {out}", file=sys.stderr)
+          f"seed(s), {shape}; {verb} {out}", file=sys.stderr)
     bar = None if args.quiet else ProgressBar()
-    result = pgjax.train(args.env, args.algo, seed=args.seed, num_seeds=args.seeds,
-                         sweep=sweeps or None, callback=bar, env_options=env_options or None,
-                         **settings)
+    try:
+        result = pgjax.train(
+            args.env, args.algo, seed=args.seed, num_seeds=args.seeds, sweep=sweeps or None,
+            callback=bar, env_options=env_options or None, out=None if args.resume else out,
+            overwrite=True, resume=out if args.resume else None,
+            checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
+            loggers=loggers, **settings)
+    except TrainingInterrupted as exc:
+        print(f"pgjax: {exc}", file=sys.stderr)
+        return 130
+    except NonFiniteError as exc:
+        print(f"pgjax: {exc}; the metrics up to it are in {out}/metrics.jsonl and "
+              f"{out}/summary.json says where", file=sys.stderr)
+        return 3
     metrics = result.metrics
-    rows = metrics_rows(metrics, trainer.steps_per_iteration)
-    write_jsonl(out / "metrics.jsonl", rows)
-    write_csv(out / "metrics.csv", rows)
     greedy_first = bool(trainer.config.eval_deterministic)
     headline = "greedy" if greedy_first else "stochastic"
     other = "stochastic" if greedy_first else "greedy"
@@ -388,6 +437,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     best = int(np.argmax(np.where(finite, per_config.mean(axis=1), -np.inf))) \
         if finite.any() else 0
     summary = {
+        "status": "complete",
         "eval_mode": headline,
         "eval_mean_return": _mean(per_run[np.isfinite(per_run)]),
         f"{other}_eval_mean_return": _mean(per_run_other[np.isfinite(per_run_other)]),
@@ -397,6 +447,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         "final_train_return": _recent_mean(curves),
         "iterations": trainer.num_iterations,
         "env_steps_per_run": steps,
+        "policy": [f"policy/run-{i}" for i in range(num_runs)],
         **result.timing,
     }
     write_json(out / "summary.json", summary)
@@ -412,6 +463,61 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"{headline} evaluation over {eval_n} episodes per run; compile "
           f"{result.timing['compile_s']:.1f}s, run {result.timing['run_s']:.1f}s, "
           f"{result.timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """``pgjax eval RUN_DIR``: mean, std, min and max return of the saved policy."""
+    import pgjax
+    from pgjax.policies import evaluate_in_gymnasium, evaluate_policy, load_policy
+    from pgjax.writers import write_json
+
+    import_modules(args.imports or [])
+    for flag, value, least in (("--episodes", args.episodes, 1), ("--seed", args.seed, 0),
+                               ("--run", args.run, 0), ("--max-steps", args.max_steps, 1)):
+        if value is not None and value < least:
+            raise ValueError(f"{flag}={value} must be at least {least}")
+    if args.env and args.gymnasium:
+        raise ValueError("--env and --gymnasium cannot both be given")
+    if args.render and not args.render.endswith(".gif"):
+        raise ValueError(f"--render {args.render!r} must end in .gif")
+    policy = load_policy(args.run_dir, run=args.run, greedy=not args.sample)
+    run_dir = Path(args.run_dir)
+    out = Path(args.out) if args.out else (run_dir if (run_dir / "config.json").is_file()
+                                           else policy.path) / "eval.json"
+    if args.gymnasium:
+        where = f"gymnasium's {args.gymnasium}"
+        returns = evaluate_in_gymnasium(policy, args.gymnasium, num_episodes=args.episodes,
+                                        seed=args.seed, max_steps=args.max_steps)
+        env = None
+    else:
+        name = args.env or policy.info.get("env")
+        if not name:
+            raise ValueError(f"{str(policy.path)!r} does not record its environment: give --env")
+        options = {} if args.env else dict(policy.info.get("env_options") or {})
+        env, params = pgjax.make(name, **options)
+        where = name
+        returns = evaluate_policy(policy, env, params, num_episodes=args.episodes,
+                                  seed=args.seed, max_steps=args.max_steps)
+    stats = {"env": where, "episodes": int(returns.size),
+             "mode": "greedy" if policy.greedy else "sampled", "seed": args.seed,
+             "mean": float(np.mean(returns)), "std": float(np.std(returns)),
+             "min": float(np.min(returns)), "max": float(np.max(returns)),
+             "returns": returns.tolist(), "policy": str(policy.path)}
+    write_json(out, stats)
+    print(f"pgjax: {stats['mode']} policy of {policy.path} on {where}: return "
+          f"{stats['mean']:.2f} +- {stats['std']:.2f} (min {stats['min']:.2f}, max "
+          f"{stats['max']:.2f}) over {stats['episodes']} episodes; wrote {out}")
+    if args.render:
+        from pgjax.render import render_episode
+
+        if env is None:
+            env, params = pgjax.make(policy.info["env"],
+                                     **dict(policy.info.get("env_options") or {}))
+        shown = render_episode(env, params, policy=policy, path=args.render, seed=args.seed,
+                               max_steps=args.max_steps, overwrite=True)
+        print(f"pgjax: one episode ({shown.num_steps} steps, return "
+              f"{shown.episode_return:.2f}) drawn to {shown.path}")
     return 0
 
 
@@ -551,7 +657,24 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                             "max_steps (e.g. --env-set slip_prob=0.1 max_steps=200)")
     train.add_argument("--out", default=None,
                        help="output folder (default a new runs/<env>-<algo>-seed<seed>-<time>)")
-    train.add_argument("--overwrite", action="store_true", help="reuse an --out that holds a run")
+    train.add_argument("--overwrite", action="store_true",
+                       help="replace the run in --out (moved aside first, removed when this "
+                            "run completes)")
+    train.add_argument("--resume", default=None, metavar="RUN_DIR",
+                       help="continue a run folder from its last checkpoint, with its own "
+                            "settings (bitwise as if it had not stopped)")
+    train.add_argument("--checkpoint-every", type=int, default=None, dest="checkpoint_every",
+                       metavar="K", help="iterations between checkpoints (default a quarter "
+                                         "of the run; the end and Ctrl-C always write one)")
+    train.add_argument("--keep-checkpoints", type=int, default=None, dest="keep_checkpoints",
+                       metavar="N", help="checkpoints kept (default 3)")
+    train.add_argument("--tensorboard", action="store_true",
+                       help="write TensorBoard event files to <out>/tensorboard")
+    train.add_argument("--wandb", action="store_true",
+                       help="log to Weights & Biases (pip install \"pgjax-rl[wandb]\"; "
+                            "WANDB_MODE=offline for no network)")
+    train.add_argument("--wandb-project", default=None, dest="wandb_project",
+                       help="the W&B project (default wandb's)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.add_argument("--no-cache", action="store_true", dest="no_cache",
                        help="do not use JAX's persistent compilation cache (default: on, in "
@@ -581,7 +704,29 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                         help="how brax is drawn: MuJoCo's OpenGL renderer, pgjax's projection "
                              "of the geoms, or the first that works (default auto)")
     render.set_defaults(fn=cmd_render)
-    for command in (train, envs, algos, render):
+    from pgjax.loggers import add_plot_parser
+
+    add_plot_parser(sub)
+    evaluate = sub.add_parser("eval", help="evaluate a run's saved policy")
+    evaluate.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (or a policy folder)")
+    evaluate.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
+    evaluate.add_argument("--env", default=None,
+                          help="a pgjax environment (default the run's, with its options)")
+    evaluate.add_argument("--gymnasium", default=None, metavar="ID",
+                          help="run the policy in gymnasium's own environment ID instead")
+    evaluate.add_argument("--run", type=int, default=0,
+                          help="which run of a several-run folder (default 0)")
+    evaluate.add_argument("--sample", action="store_true",
+                          help="sample actions (default: greedy, the distribution's mode)")
+    evaluate.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
+    evaluate.add_argument("--max-steps", type=int, default=None, dest="max_steps",
+                          help="cut of each episode (default the time limit)")
+    evaluate.add_argument("--out", default=None,
+                          help="the JSON of returns (default RUN_DIR/eval.json)")
+    evaluate.add_argument("--render", default=None, metavar="OUT.gif",
+                          help="also write one episode as a GIF")
+    evaluate.set_defaults(fn=cmd_eval)
+    for command in (train, envs, algos, render, evaluate):
         command.add_argument("--import", action="append", dest="imports", metavar="MODULE",
                              help="import a module that registers environments or algorithms")
     return parser

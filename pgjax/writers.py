@@ -150,17 +150,19 @@ def write_json(path: str | Path, obj: Any) -> None:
 # --------------------------------------------------------------------------- metric rows
 
 
-def metrics_rows(metrics: Mapping[str, Any], steps_per_iteration: int) -> list[dict[str, Any]]:
+def metrics_rows(metrics: Mapping[str, Any], steps_per_iteration: int,
+                 first_iteration: int = 0) -> list[dict[str, Any]]:
     """Rows ``{"run", "iteration", "step_slots", name: value}`` from stacked metrics.
 
     Args:
         metrics: name -> array ``[runs, I]``, or ``[I]`` for one run; all the same shape.
         steps_per_iteration: environment steps per iteration of one run (``step_slots`` is
             ``iteration * steps_per_iteration``).
+        first_iteration: iterations before these (a chunk's start).
 
     Returns:
-        ``runs * I`` rows, run-major, iterations counted from 1; values are floats, NaN
-        becomes None.
+        ``runs * I`` rows, run-major, iterations counted from ``first_iteration + 1``;
+        values are floats, NaN becomes None.
 
     Raises:
         ValueError: a metric is not 1-D or 2-D, or the shapes differ.
@@ -182,8 +184,9 @@ def metrics_rows(metrics: Mapping[str, Any], steps_per_iteration: int) -> list[d
     rows = []
     for run in range(num_runs):
         for it in range(num_iterations):
-            row: dict[str, Any] = {"run": run, "iteration": it + 1,
-                                   "step_slots": (it + 1) * steps_per_iteration}
+            n = first_iteration + it + 1
+            row: dict[str, Any] = {"run": run, "iteration": n,
+                                   "step_slots": n * steps_per_iteration}
             for k, v in values.items():
                 x = v[run][it]
                 row[k] = None if x != x else x  # x != x: NaN

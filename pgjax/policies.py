@@ -1,0 +1,323 @@
+"""Saved policies: a trained policy as a self-contained folder, loaded back without any
+training code.
+
+``save_policy`` writes, for one run::
+
+    policy.json        format, the environment and its spaces, the network description
+                       (the learner's settings and its parameter shapes), the observation
+                       normaliser's statistics
+    params.npz         every array of the learner state at the end, by its pytree path
+    greedy.jaxexport   the greedy policy  obs[B, *obs_shape] -> action[B, *act_shape]
+    sample.jaxexport   the sampling policy (key_data[2] uint32, obs[B, ...]) -> action[B, ...]
+
+The two ``.jaxexport`` files are ``jax.export`` serialisations (StableHLO with a symbolic
+batch size, for CPU and, where it lowers, CUDA) of exactly what the learner computes when
+it acts: observation normalisation, the network, the distribution's mode or a sample, and
+the map into the environment's action space. ``load_policy`` needs only JAX and NumPy.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.envs.spaces import Box, Discrete
+from pgjax.types import Array, Learner, PRNGKey
+from pgjax.writers import json_safe, write_json
+
+POLICY_FORMAT = 1
+PLATFORMS = ("cpu", "cuda")
+
+
+def space_json(space: Discrete | Box) -> dict[str, Any]:
+    """A space as JSON: ``{"type": "Discrete", "n"}`` or ``{"type": "Box", "shape",
+    "dtype", "low", "high"}`` (bounds as nested lists, infinities as null)."""
+    if isinstance(space, Discrete):
+        return {"type": "Discrete", "n": int(space.n)}
+    low, high = space._bounds()
+    return {"type": "Box", "shape": list(space.shape), "dtype": str(np.dtype(space.dtype)),
+            "low": json_safe(np.asarray(low, np.float64)),
+            "high": json_safe(np.asarray(high, np.float64))}
+
+
+def _normalisers(state: Any, obs_shape: tuple[int, ...]) -> list[dict[str, Any]]:
+    """Observation statistics in a learner state: every ``(mean, var)`` record
+    (``RunningStats``, ``ObsFilter``) whose mean has the observations' shape."""
+
+    def is_stats(x: Any) -> bool:
+        return hasattr(x, "_fields") and {"mean", "var"} <= set(x._fields)
+
+    found = []
+    for path, x in jax.tree_util.tree_flatten_with_path(state, is_leaf=is_stats)[0]:
+        if is_stats(x) and tuple(np.shape(x.mean)) == tuple(obs_shape):
+            found.append({"path": jax.tree_util.keystr(path),
+                          "mean": json_safe(np.asarray(x.mean)),
+                          "var": json_safe(np.asarray(x.var))})
+    return found
+
+
+def _act_fns(learner: Learner, state: Any) -> tuple[Any, Any]:
+    if learner.distribution is None:
+        raise ValueError("this learner does not expose its policy distribution, so its "
+                         "policy cannot be saved")
+
+    def finish(action: Array) -> Array:
+        return learner.env_action(action) if learner.env_action is not None else action
+
+    def greedy(obs: Array) -> Array:
+        return finish(learner.distribution(state, obs).mode())
+
+    def sample(key_data: Array, obs: Array) -> Array:
+        key = jax.random.wrap_key_data(key_data)
+        return finish(learner.distribution(state, obs).sample(key))
+
+    return greedy, sample
+
+
+def _export(fn: Any, *args: Any) -> bytes:
+    from jax import export
+
+    for platforms in (PLATFORMS, ("cpu",)):
+        try:
+            return bytes(export.export(jax.jit(fn), platforms=platforms)(*args).serialize())
+        except Exception:  # a platform that does not lower: CPU only
+            if platforms == ("cpu",):
+                raise
+    raise AssertionError("unreachable")
+
+
+def save_policy(path: str | Path, learner: Learner, state: Any,
+                description: Mapping[str, Any] | None = None) -> Path:
+    """Write the policy of one run's learner ``state`` to the folder ``path``.
+
+    Args:
+        path: the folder (created; its files are replaced).
+        learner: the learner the state belongs to (its ``spec`` gives the spaces).
+        state: one run's learner state (no run axis).
+        description: what else to record (environment name and options, algorithm,
+            settings), JSON-serialisable.
+
+    Returns:
+        The folder.
+    """
+    if learner.spec is None:
+        raise ValueError("this learner was built without an EnvSpec, so its spaces are unknown")
+    obs_space, act_space = learner.spec.observation_space, learner.spec.action_space
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    greedy, sample = _act_fns(learner, state)
+    from jax import export
+
+    batch = export.symbolic_shape("b")
+    obs = jax.ShapeDtypeStruct((*batch, *obs_space.shape), np.dtype(obs_space.dtype))
+    key_data = jax.ShapeDtypeStruct((2,), np.uint32)
+    blobs = {"greedy.jaxexport": _export(greedy, obs),
+             "sample.jaxexport": _export(sample, key_data, obs)}
+    for name, blob in blobs.items():
+        tmp = folder / f".{name}.tmp"
+        tmp.write_bytes(blob)
+        tmp.replace(folder / name)
+    paths = jax.tree_util.tree_flatten_with_path(state)[0]
+    arrays = {jax.tree_util.keystr(p): np.asarray(jax.random.key_data(x)
+                                                  if jnp.issubdtype(x.dtype,
+                                                                    jax.dtypes.prng_key)
+                                                  else x)
+              for p, x in paths}
+    tmp = folder / ".params.npz.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
+    tmp.replace(folder / "params.npz")
+    info = {
+        "format": POLICY_FORMAT,
+        "observation_space": space_json(obs_space),
+        "action_space": space_json(act_space),
+        "observation_normalizer": _normalisers(state, tuple(obs_space.shape)),
+        "parameters": {k: list(v.shape) for k, v in arrays.items()},
+        "files": {"greedy": "greedy.jaxexport", "sample": "sample.jaxexport",
+                  "params": "params.npz"},
+        **dict(description or {}),
+    }
+    write_json(folder / "policy.json", info)
+    return folder
+
+
+def policy_folder(path: str | Path, run: int = 0) -> Path:
+    """The folder of one saved policy: ``path`` itself when it holds ``policy.json``, else
+    ``path/policy/run-<run>`` (a run folder) or ``path/run-<run>``.
+
+    Raises:
+        ValueError: no saved policy there.
+    """
+    base = Path(path)
+    for candidate in (base, base / "policy" / f"run-{run}", base / f"run-{run}"):
+        if (candidate / "policy.json").is_file():
+            return candidate
+    if (base / "policy").is_dir() or base.name == "policy":
+        runs = sorted(p.name for p in (base / "policy" if (base / "policy").is_dir()
+                                       else base).glob("run-*"))
+        raise ValueError(f"{str(base)!r} has no saved policy of run {run}; it has "
+                         f"{', '.join(runs) or 'none'}")
+    raise ValueError(f"{str(base)!r} holds no saved policy (no policy.json, no "
+                     "policy/run-N/policy.json): train with out=... (pgjax train --out) to "
+                     "save one")
+
+
+class LoadedPolicy:
+    """A saved policy: ``policy(obs, key=None) -> action``.
+
+    ``obs`` is one observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``; the action
+    has the same leading shape. NumPy (or list) input gives NumPy output, JAX input JAX
+    output (usable inside ``jax.jit``). Greedy policies ignore ``key``; sampling ones need
+    it (a ``jax.random.key`` or its raw ``uint32[2]`` data).
+
+    Attributes:
+        greedy: whether it acts with the distribution's mode.
+        info: the contents of ``policy.json``.
+        observation_space, action_space: the spaces as ``policy.json`` describes them.
+        path: the policy's folder.
+    """
+
+    def __init__(self, path: Path, greedy: bool = True):
+        from jax import export
+
+        self.path = path
+        self.greedy = bool(greedy)
+        self.info: dict[str, Any] = json.loads((path / "policy.json").read_text())
+        if self.info.get("format") != POLICY_FORMAT:
+            raise ValueError(f"{str(path)!r} holds a policy of format "
+                             f"{self.info.get('format')!r}; this pgjax reads {POLICY_FORMAT}")
+        self.observation_space = self.info["observation_space"]
+        self.action_space = self.info["action_space"]
+        name = self.info["files"]["greedy" if greedy else "sample"]
+        self._exported = export.deserialize(bytearray((path / name).read_bytes()))
+        self._obs_shape = tuple(self.observation_space.get("shape", ()))
+        self._obs_dtype = np.dtype(self.observation_space.get(
+            "dtype", "int32" if self.observation_space["type"] == "Discrete" else "float32"))
+        self._call = jax.jit(self._exported.call)
+
+    def __call__(self, obs: Any, key: PRNGKey | Any = None) -> Any:
+        is_jax = isinstance(obs, jax.Array)  # tracers are jax.Arrays too
+        x = obs if is_jax else np.asarray(obs, self._obs_dtype)
+        single = x.ndim == len(self._obs_shape)
+        if single:
+            x = x[None]
+        if self.greedy:
+            out = self._call(x)
+        else:
+            if key is None:
+                raise ValueError("a sampling policy (greedy=False) needs key=")
+            is_key = hasattr(key, "dtype") and jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+            data = jax.random.key_data(key) if is_key else jnp.asarray(key, jnp.uint32)
+            out = self._call(data, x)
+        if single:
+            out = out[0]
+        return out if is_jax else np.asarray(out)
+
+    def params(self) -> dict[str, np.ndarray]:
+        """The learner state's arrays by pytree path (from ``params.npz``)."""
+        with np.load(self.path / self.info["files"]["params"]) as data:
+            return {k: data[k] for k in data.files}
+
+    def __repr__(self) -> str:
+        return (f"LoadedPolicy({self.info.get('algo', '?')} on {self.info.get('env', '?')}, "
+                f"{'greedy' if self.greedy else 'sampled'}, {str(self.path)!r})")
+
+
+def load_policy(path: str | Path, run: int = 0, greedy: bool = True) -> LoadedPolicy:
+    """Load a saved policy: a run folder (its ``policy/run-<run>``) or a policy folder.
+
+    Args:
+        path: the run folder or the policy folder.
+        run: which run of a several-run folder (seeds x configurations).
+        greedy: act with the distribution's mode; false samples (then pass ``key=``).
+
+    Returns:
+        A ``LoadedPolicy``, ``policy(obs[B, *obs_shape] or [*obs_shape]) -> action``.
+
+    Raises:
+        ValueError: no saved policy there, or of an unknown format.
+    """
+    return LoadedPolicy(policy_folder(path, run), greedy)
+
+
+def evaluate_policy(policy: LoadedPolicy, env: Any, params: Any = None, *,
+                    num_episodes: int = 100, seed: int = 0, max_steps: int | None = None
+                    ) -> np.ndarray:
+    """Returns of ``num_episodes`` episodes of a loaded policy in a pgjax environment, in
+    parallel from fresh resets (``jax.random.key(seed)``, the same episodes as
+    ``Result.evaluate(seed=seed)`` and ``Trainer.evaluate``).
+
+    Args:
+        policy: a ``LoadedPolicy`` (greedy or sampling).
+        env: an ``Environment``.
+        params: its params (``None``: its defaults).
+        num_episodes: episodes.
+        seed: PRNG seed of the resets (and of the sampled actions).
+        max_steps: the cut of each episode (``None``: the time limit, else 1000).
+
+    Returns:
+        ``[num_episodes]`` undiscounted returns.
+    """
+    from pgjax.rollout import run_episodes
+
+    params = env.default_params if params is None else params
+    cut = int(max_steps or env.max_episode_steps or 1000)
+
+    def act_fn(k: PRNGKey, obs: Array) -> tuple[Array, Array]:
+        action = policy(obs, k) if not policy.greedy else policy(obs)
+        return action, jnp.zeros(obs.shape[:1], jnp.float32)
+
+    run = jax.jit(lambda key: run_episodes(key, env, params, act_fn, int(num_episodes), cut)[0])
+    return np.asarray(run(jax.random.key(int(seed))))
+
+
+def evaluate_in_gymnasium(policy: LoadedPolicy, env_id: str, *, num_episodes: int = 100,
+                          seed: int = 0, max_steps: int | None = None) -> np.ndarray:
+    """Returns of ``num_episodes`` episodes of a loaded policy in gymnasium's own
+    environment ``env_id`` (``gymnasium.make``; episode ``i`` resets with ``seed + i``),
+    one observation at a time.
+
+    Raises:
+        ValueError: an unknown id, or spaces that do not fit the policy's.
+    """
+    import gymnasium
+
+    try:
+        env = gymnasium.make(env_id, max_episode_steps=max_steps) if max_steps \
+            else gymnasium.make(env_id)
+    except gymnasium.error.Error as exc:
+        raise ValueError(f"--gymnasium {env_id!r}: {exc}") from exc
+    obs_shape = tuple(env.observation_space.shape or ())
+    if obs_shape != tuple(policy.observation_space.get("shape", ())):
+        raise ValueError(f"gymnasium's {env_id} has observations of shape {obs_shape}; the "
+                         f"policy takes {tuple(policy.observation_space.get('shape', ()))}")
+    key = jax.random.key(int(seed))
+    returns = []
+    try:
+        for episode in range(int(num_episodes)):
+            obs, _ = env.reset(seed=int(seed) + episode)
+            total, done = 0.0, False
+            while not done:
+                if policy.greedy:
+                    action = policy(obs)
+                else:
+                    key, k = jax.random.split(key)
+                    action = policy(obs, k)
+                action = action.item() if np.ndim(action) == 0 else action
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total += float(reward)
+                done = bool(terminated or truncated)
+            returns.append(total)
+    finally:
+        env.close()
+    return np.asarray(returns, np.float64)
+
+
+__all__ = ["LoadedPolicy", "evaluate_in_gymnasium", "evaluate_policy", "load_policy",
+           "policy_folder", "save_policy", "space_json"]

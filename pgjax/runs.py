@@ -1,0 +1,508 @@
+"""Run folders that survive: metrics appended after every chunk, orbax checkpoints of the
+whole training carry, exact resume, Ctrl-C at a chunk boundary, and a report when a run
+goes non-finite.
+
+A run folder (``pgjax.train(out=DIR)``, ``pgjax train --out DIR``) holds::
+
+    config.json      the settings (pgjax.train(**config) reproduces the run)
+    metrics.jsonl    one row per run and iteration, appended (and flushed) after each chunk
+    metrics.csv      the same rows as CSV
+    progress.jsonl   one row per chunk: iterations done, env steps, wall seconds, steps/s
+    checkpoints/     orbax checkpoints: <iteration>/ with the carry, the metrics so far and
+                     their description; the last ``keep_checkpoints`` are kept
+    policy/          the final policy of each run (see ``pgjax.policies``)
+    summary.json     status ("complete", "interrupted" or "diverged") and the results
+
+A checkpoint holds the whole ``TrainCarry`` (learner state with optimiser state and
+normaliser statistics, environment states, iteration, step count, PRNG key), so a resumed
+run continues bitwise as the uninterrupted run would have: iteration ``i`` always draws
+from ``fold_in(run_key, i)`` and the resumed run reuses the compiled chunk length.
+Checkpoints are written by orbax into a temporary folder and renamed when complete; a
+folder left by a write that was cut off is never the one restored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import json
+import os
+import shutil
+import signal
+import sys
+import threading
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.trainer import (
+    BatchedTrainer,
+    Chunk,
+    DriveHooks,
+    NonFinite,
+    Resume,
+    Trainer,
+    TrainOutput,
+)
+from pgjax.writers import json_safe, metrics_rows, write_csv, write_json, write_jsonl
+
+CHECKPOINT_FORMAT = 1
+RUN_FILES = ("config.json", "metrics.jsonl", "metrics.csv", "progress.jsonl", "summary.json",
+             "checkpoints", "policy")
+
+
+class MetricLogger(Protocol):
+    """Where metric rows go besides the run folder's files (TensorBoard, wandb)."""
+
+    def log(self, rows: Sequence[Mapping[str, Any]]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped training at a chunk boundary after writing a checkpoint.
+
+    Attributes:
+        iteration: iterations done (and checkpointed).
+        run_dir: the run folder; ``pgjax.train(resume=run_dir)`` continues it.
+    """
+
+    def __init__(self, iteration: int, run_dir: Path):
+        super().__init__(f"training interrupted after iteration {iteration}; the run folder "
+                         f"{str(run_dir)!r} holds a checkpoint: resume with "
+                         f"pgjax.train(resume={str(run_dir)!r}) or pgjax train --resume "
+                         f"{run_dir}")
+        self.iteration = iteration
+        self.run_dir = run_dir
+
+
+def holds_run(path: Path) -> bool:
+    """Whether ``path`` holds any file of a run folder."""
+    return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+
+
+REPLACED = ".replaced"  # in a new run folder: where the run it replaced was moved
+
+
+def prepare_run_dir(path: str | Path, overwrite: bool = False) -> tuple[Path, Path | None]:
+    """Make ``path`` ready for a new run, before anything is written.
+
+    A folder that holds a run is refused unless ``overwrite``; then the old run is moved
+    aside to a sibling ``<name>.replaced-<time>`` first (so a new run that is interrupted
+    never sits beside the old one's files), and ``discard_replaced`` removes it once the
+    new run has completed (resumed or not; the new folder's ``.replaced`` file says where
+    it is).
+
+    Returns:
+        ``(path, moved_to)``; ``moved_to`` is ``None`` when nothing was moved.
+
+    Raises:
+        ValueError: ``path`` holds a run and ``overwrite`` is false, or is a file.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out={str(path)!r} is a file, not a folder")
+    moved = None
+    if holds_run(path):
+        if not overwrite:
+            raise ValueError(f"out={str(path)!r} already holds a run; choose another folder, "
+                             "resume it (resume=... / --resume) or pass overwrite=True "
+                             "(--overwrite)")
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        moved = path.with_name(f"{path.name}.replaced-{stamp}")
+        try:
+            path.rename(moved)
+        except OSError as exc:
+            raise OSError(f"could not move the old run {str(path)!r} aside: {exc}") from exc
+    path.mkdir(parents=True, exist_ok=True)
+    if moved is not None:
+        (path / REPLACED).write_text(str(moved.resolve()) + "\n")
+    return path, moved
+
+
+def discard_replaced(path: Path) -> None:
+    """Remove the old run that ``prepare_run_dir`` moved aside for the run in ``path``
+    (called when that run has completed)."""
+    marker = path / REPLACED
+    if not marker.is_file():
+        return
+    moved = Path(marker.read_text().strip())
+    if moved.name.startswith(f"{path.name}.replaced-") and moved.is_dir():
+        shutil.rmtree(moved, ignore_errors=True)
+    marker.unlink()
+
+
+def append_text(path: Path, text: str) -> None:
+    """Append ``text`` to ``path`` and flush it to disk; on any failure (a full disk, an
+    interrupt) the file is cut back to what it held before, so it stays valid.
+
+    Raises:
+        OSError: naming the file.
+    """
+    size = path.stat().st_size if path.exists() else 0
+    try:
+        with open(path, "a", encoding="utf-8", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException as exc:
+        with contextlib.suppress(OSError), open(path, "r+b") as f:
+            f.truncate(size)
+        if isinstance(exc, OSError):
+            raise OSError(f"could not write {str(path)!r}: {exc}") from exc
+        raise
+
+
+def _jsonl(rows: Sequence[Mapping[str, Any]]) -> str:
+    return "".join(json.dumps(json_safe(r), allow_nan=False) + "\n" for r in rows)
+
+
+def _csv(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(keys))
+    for row in rows:
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in keys})
+    return buf.getvalue()
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The rows of a JSONL file (a last line cut off by a crash is left out)."""
+    rows: list[dict[str, Any]] = []
+    if not path.exists():
+        return rows
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _flat(tree: Any) -> tuple[list[str], list[Any]]:
+    pairs = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return [jax.tree_util.keystr(p) for p, _ in pairs], [x for _, x in pairs]
+
+
+def _manager(path: Path, keep: int | None = None) -> Any:
+    import orbax.checkpoint as ocp
+
+    options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
+                                           enable_async_checkpointing=False)
+    return ocp.CheckpointManager(path.absolute(), options=options, item_names=("arrays", "meta"))
+
+
+def save_checkpoint(folder: Path, carry: Any, metrics: Mapping[str, np.ndarray],
+                    meta: Mapping[str, Any], keep: int | None = None) -> Path:
+    """Write the carry and the metrics so far as checkpoint ``meta["iteration"]``.
+
+    PRNG keys are stored as their key data (and the implementation's name). orbax writes a
+    temporary folder and renames it when complete.
+
+    Returns:
+        The checkpoint's folder.
+    """
+    import orbax.checkpoint as ocp
+
+    names, leaves = _flat(carry)
+    arrays: dict[str, Any] = {}
+    keys: dict[str, str] = {}  # leaf index -> PRNG implementation
+    for i, leaf in enumerate(leaves):
+        if _is_key(leaf):
+            keys[str(i)] = str(jax.random.key_impl(leaf))
+            leaf = jax.random.key_data(leaf)
+        arrays[f"carry_{i:04d}"] = np.asarray(leaf)
+    metric_names = list(metrics)
+    for i, name in enumerate(metric_names):
+        arrays[f"metric_{i:04d}"] = np.asarray(metrics[name])
+    step = int(meta["iteration"])
+    info = {**dict(meta), "format": CHECKPOINT_FORMAT, "carry_paths": names,
+            "key_leaves": keys, "metric_names": metric_names,
+            "carry_shapes": [list(np.shape(arrays[f"carry_{i:04d}"])) for i in range(len(names))],
+            "metric_shapes": [list(np.shape(metrics[n])) for n in metric_names],
+            "metric_dtypes": [str(np.asarray(metrics[n]).dtype) for n in metric_names]}
+    manager = _manager(folder, keep)
+    try:
+        manager.save(step, args=ocp.args.Composite(arrays=ocp.args.StandardSave(arrays),
+                                                   meta=ocp.args.JsonSave(json_safe(info))),
+                     force=True)
+        manager.wait_until_finished()
+    finally:
+        manager.close()
+    return folder / str(step)
+
+
+def checkpoint_steps(folder: Path) -> list[int]:
+    """Iterations of the complete checkpoints in ``folder``, oldest first (folders left by
+    a write that was cut off, which orbax names ``*.orbax-checkpoint-tmp-*``, and step
+    folders without orbax's metadata are not complete)."""
+    if not folder.is_dir():
+        return []
+    steps = []
+    for child in folder.iterdir():
+        if child.is_dir() and child.name.isdigit() and (child / "_CHECKPOINT_METADATA").exists() \
+                and (child / "meta").exists() and (child / "arrays").exists():
+            steps.append(int(child.name))
+    return sorted(steps)
+
+
+def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
+                    ) -> tuple[Any, dict[str, np.ndarray], dict[str, Any], int]:
+    """Restore the newest loadable checkpoint (or checkpoint ``step``) into the structure
+    of ``abstract_carry`` (``jax.eval_shape`` of the trainer's ``init``).
+
+    A checkpoint that cannot be read (cut off, damaged) is skipped for the one before it.
+
+    Returns:
+        ``(carry, metrics, meta, step)``.
+
+    Raises:
+        ValueError: no checkpoint can be read, or the checkpoint's carry does not fit this
+            run (another algorithm, environment or shape).
+    """
+    import orbax.checkpoint as ocp
+
+    steps = checkpoint_steps(folder) if step is None else [int(step)]
+    if not steps:
+        raise ValueError(f"{str(folder)!r} holds no complete checkpoint")
+    names, leaves = _flat(abstract_carry)
+    errors = []
+    for s in reversed(steps):
+        manager = _manager(folder)
+        try:
+            meta = manager.restore(s, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
+            _check_fits(meta, names, leaves, folder / str(s))
+            target = {f"carry_{i:04d}": np.zeros(shape, _stored_dtype(leaf))
+                      for i, (shape, leaf) in enumerate(
+                          zip(meta["carry_shapes"], leaves, strict=True))}
+            for i, (shape, dtype) in enumerate(zip(meta["metric_shapes"],
+                                                   meta["metric_dtypes"], strict=True)):
+                target[f"metric_{i:04d}"] = np.zeros(tuple(shape), np.dtype(dtype))
+            restored = manager.restore(s, args=ocp.args.Composite(
+                arrays=ocp.args.StandardRestore(target)))
+        except ValueError:
+            raise
+        except Exception as exc:  # a damaged checkpoint: try the one before
+            errors.append(f"{s}: {type(exc).__name__}: {exc}")
+            continue
+        finally:
+            manager.close()
+        arrays = restored.arrays
+        out_leaves = []
+        for i, leaf in enumerate(leaves):
+            value = np.asarray(arrays[f"carry_{i:04d}"])
+            if _is_key(leaf):
+                out_leaves.append(jax.random.wrap_key_data(
+                    jnp.asarray(value), impl=meta["key_leaves"][str(i)]))
+            else:
+                out_leaves.append(jnp.asarray(value))
+        carry = jax.tree.unflatten(jax.tree.structure(abstract_carry), out_leaves)
+        metrics = {name: np.asarray(arrays[f"metric_{i:04d}"])
+                   for i, name in enumerate(meta["metric_names"])}
+        return carry, metrics, dict(meta), s
+    raise ValueError(f"no checkpoint in {str(folder)!r} could be read: " + "; ".join(errors))
+
+
+def _stored_dtype(leaf: Any) -> Any:
+    return np.uint32 if _is_key(leaf) else np.dtype(leaf.dtype)
+
+
+def _check_fits(meta: Mapping[str, Any], names: list[str], leaves: list[Any],
+                where: Path) -> None:
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint {str(where)!r} has format {meta.get('format')!r}; this "
+                         f"pgjax reads format {CHECKPOINT_FORMAT}")
+    stored = meta["carry_paths"]
+    if list(stored) != names:
+        raise ValueError(f"checkpoint {str(where)!r} holds the state of another learner "
+                         f"({len(stored)} arrays, not {len(names)}): it does not fit this run")
+    for name, shape, leaf in zip(names, meta["carry_shapes"], leaves, strict=True):
+        want = list(jax.eval_shape(jax.random.key_data, leaf).shape) if _is_key(leaf) \
+            else list(leaf.shape)
+        if list(shape) != want:
+            raise ValueError(f"checkpoint {str(where)!r}: {name} has shape {tuple(shape)}, this "
+                             f"run's has {tuple(want)}: it does not fit this run")
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+
+
+class InterruptFlag:
+    """SIGINT while training: the first Ctrl-C asks for a checkpoint at the next chunk
+    boundary, a second one raises ``KeyboardInterrupt`` at once. Installed only in the
+    main thread; elsewhere it is never set."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+        self._installed = False
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\npgjax: interrupted: a checkpoint is written at the end of this chunk "
+              "(Ctrl-C again to stop at once)", file=sys.stderr, flush=True)
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[InterruptFlag]:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
+        try:
+            yield self
+        finally:
+            if self._installed:
+                signal.signal(signal.SIGINT, self._previous)
+                self._installed = False
+
+
+# --------------------------------------------------------------------------- the folder
+
+
+class RunFolder(DriveHooks):
+    """The files of one run, written between compiled chunks (``drive``'s hooks).
+
+    Args:
+        path: the run folder (created by ``prepare_run_dir`` or resumed).
+        program: the trainer being driven.
+        steps_per_iteration: environment steps per iteration of one run.
+        checkpoint_every: iterations between checkpoints (at chunk boundaries); the end of
+            the run and an interrupt always write one.
+        keep_checkpoints: how many checkpoints to keep.
+        meta: what every checkpoint records besides the carry (settings, chunk length).
+        loggers: where the rows go besides the files.
+        interrupt: the SIGINT flag to obey at chunk boundaries.
+    """
+
+    def __init__(self, path: Path, program: Trainer | BatchedTrainer, steps_per_iteration: int,
+                 checkpoint_every: int, keep_checkpoints: int, meta: Mapping[str, Any],
+                 loggers: Sequence[MetricLogger] = (), interrupt: InterruptFlag | None = None):
+        self.path = Path(path)
+        self.program = program
+        self.steps_per_iteration = int(steps_per_iteration)
+        self.checkpoint_every = int(checkpoint_every)
+        self.keep = int(keep_checkpoints)
+        self.meta = dict(meta)
+        self.loggers = list(loggers)
+        self.interrupt = interrupt
+        self.metrics: list[dict[str, np.ndarray]] = []
+        self.last_saved = 0
+        self.csv_keys: list[str] | None = None
+        self.last_checkpoint: Path | None = None
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / "checkpoints"
+
+    def start(self, resume: Resume | None, last_checkpoint: Path | None = None) -> None:
+        """Begin the metric files: empty for a new run; for a resumed one, exactly the
+        rows of the checkpoint's iterations (rows written after it are dropped)."""
+        jsonl, csv_path = self.path / "metrics.jsonl", self.path / "metrics.csv"
+        if resume is None:
+            for p in (jsonl, csv_path, self.path / "progress.jsonl"):
+                if p.exists():
+                    p.unlink()
+            return
+        self.metrics = [dict(resume.metrics)] if resume.metrics else []
+        self.last_saved = resume.done
+        self.last_checkpoint = last_checkpoint
+        rows = self._rows(resume.metrics, 0) if resume.metrics else []
+        write_jsonl(jsonl, rows)
+        if rows:
+            write_csv(csv_path, rows)
+            self.csv_keys = list(rows[0])
+        elif csv_path.exists():
+            csv_path.unlink()
+        progress = [r for r in read_jsonl(self.path / "progress.jsonl")
+                    if int(r.get("iteration", 0)) <= resume.done]
+        write_jsonl(self.path / "progress.jsonl", progress)
+
+    def _rows(self, metrics: Mapping[str, np.ndarray], start: int) -> list[dict[str, Any]]:
+        return metrics_rows(metrics, self.steps_per_iteration, first_iteration=start)
+
+    def _append(self, rows: list[dict[str, Any]], progress: Mapping[str, Any] | None) -> None:
+        if rows:
+            append_text(self.path / "metrics.jsonl", _jsonl(rows))
+            csv_path = self.path / "metrics.csv"
+            if self.csv_keys is None or not csv_path.exists():
+                self.csv_keys = list(rows[0])
+                header = _csv([{k: k for k in self.csv_keys}], self.csv_keys)
+                append_text(csv_path, header + _csv(rows, self.csv_keys))
+            else:
+                append_text(csv_path, _csv(rows, self.csv_keys))
+        if progress is not None:
+            append_text(self.path / "progress.jsonl", _jsonl([progress]))
+        for logger in self.loggers:
+            logger.log(rows)
+
+    def chunk(self, chunk: Chunk) -> None:
+        self.metrics.append(chunk.metrics)
+        p = chunk.progress
+        self._append(self._rows(chunk.metrics, chunk.start),
+                     {"iteration": chunk.done, "env_steps": p.env_steps,
+                      "elapsed_s": round(p.elapsed_s, 6), "steps_per_s": round(p.steps_per_s, 3)})
+        end = chunk.done >= self.program.num_iterations
+        asked = self.interrupt is not None and self.interrupt.requested
+        if end or asked or chunk.done - self.last_saved >= self.checkpoint_every:
+            self.save(chunk)
+        if asked and not end:
+            self.write_summary({"status": "interrupted", "iterations_done": chunk.done,
+                                "iterations": self.program.num_iterations,
+                                "checkpoint": str(self.last_checkpoint)})
+            raise TrainingInterrupted(chunk.done, self.path)
+
+    def save(self, chunk: Chunk) -> None:
+        axis = self.program.time_axis
+        metrics = {k: np.concatenate([m[k] for m in self.metrics], axis=axis)
+                   for k in self.metrics[0]}
+        meta = {**self.meta, "iteration": chunk.done, "elapsed_s": chunk.progress.elapsed_s}
+        self.last_checkpoint = save_checkpoint(self.checkpoints, chunk.carry, metrics, meta,
+                                               self.keep)
+        self.last_saved = chunk.done
+
+    def nonfinite(self, chunk: Chunk, report: NonFinite) -> str | None:
+        keep = report.iteration - chunk.start
+        axis = self.program.time_axis
+        head = {k: np.take(v, np.arange(keep), axis=axis) for k, v in chunk.metrics.items()}
+        self._append(self._rows(head, chunk.start), None)
+        where = str(self.last_checkpoint) if self.last_checkpoint is not None else None
+        self.write_summary({"status": "diverged", "iteration": report.iteration,
+                            "metric": report.metric, "run": report.run,
+                            "last_good_checkpoint": where})
+        return where
+
+    def write_summary(self, summary: Mapping[str, Any]) -> None:
+        write_json(self.path / "summary.json", summary)
+
+    def close(self) -> None:
+        for logger in self.loggers:
+            logger.close()
+
+
+def finished_summary(out: TrainOutput, num_runs: int, timing: Mapping[str, Any],
+                     num_iterations: int) -> dict[str, Any]:
+    """The library's ``summary.json`` of a complete run (the CLI writes a fuller one)."""
+    returns = np.asarray(out.eval_returns).reshape(num_runs, -1)
+    per_run = returns.mean(axis=-1) if returns.size else np.full(num_runs, np.nan)
+    return {"status": "complete", "iterations": num_iterations,
+            "eval_mean_return": float(np.mean(per_run)) if returns.size else None,
+            "eval_per_run": per_run.tolist(), **dict(timing)}
+
+
+__all__ = ["RunFolder", "TrainingInterrupted", "checkpoint_steps", "load_checkpoint",
+           "prepare_run_dir", "save_checkpoint"]
