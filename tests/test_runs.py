@@ -341,3 +341,33 @@ def test_sigint_to_a_real_pgjax_train_then_resume_equals_the_whole_run(tmp_path:
             json.loads((whole / "summary.json").read_text())[name]
     a, b = load_policy(whole).params(), load_policy(cut).params()
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_train_with_tensorboard_and_wandb_then_plot(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run = tmp_path / "run"
+    assert main(["train", "--env", "ShortCorridor-v0", "--algo", "reinforce", "--seeds", "2",
+                 "--steps", "4e3", "--set", "num_envs=4", "num_steps=100", "policy=linear",
+                 "eval_episodes=2", "--quiet", "--tensorboard", "--wandb", "--out",
+                 str(run)]) == 0
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    names = [k for k in rows[0] if k != "run"]
+    for r in range(2):
+        acc = EventAccumulator(str(run / "tensorboard" / f"run-{r}"),
+                               size_guidance={"scalars": 0})
+        acc.Reload()
+        mine = [row for row in rows if row["run"] == r]
+        for name in names:  # every metric at every logged step (its env_steps)
+            want = {int(round(row["env_steps"])): row[name] for row in mine
+                    if row[name] is not None}
+            got = {e.step: e.value for e in acc.Scalars(name)} if want else {}
+            assert sorted(got) == sorted(want), name
+            np.testing.assert_allclose([got[s] for s in sorted(want)],
+                                       [want[s] for s in sorted(want)], rtol=1e-6)
+    assert len(list(run.glob("wandb/offline-run-*/run-*.wandb"))) == 2  # one per seed
+    assert main(["plot", str(run), "--out", str(tmp_path / "curves.png")]) == 0
+    assert (tmp_path / "curves.png").stat().st_size > 1000
