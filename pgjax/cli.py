@@ -4,12 +4,13 @@ The command line is argument parsing and output on top of pgjax.train and
 pgjax.make_trainer.
 
 pgjax train [--config FILE] [--env NAME] [--algo NAME] [--seeds N] [--steps N] [--set KEY=VALUE ...]
-[--env-set KEY=VALUE ...] [--sweep KEY=V1,V2 ...] [--import MODULE] [--out DIR];
+[--env-set KEY=VALUE ...] [--sweep KEY=V1,V2 ...] [--import MODULE] [--out DIR] [--overwrite]
+[--resume DIR] [--checkpoint-every K] [--keep-checkpoints N] [--tensorboard] [--wandb];
+pgjax eval RUN_DIR [--episodes N] [--env NAME | --gymnasium ID] [--render OUT.gif];
+pgjax plot RUN_DIR [RUN_DIR ...] --out FIG.png [--x env_steps|time] [--metric NAME];
 pgjax envs; pgjax algos [NAME] [--env NAME];
 pgjax render [--env NAME] [--env-set KEY=VALUE ...] [--steps N] [--seed S] [--out PATH.gif]
-[--overwrite] (one episode of a random policy as a GIF; `train --out` saves no policy
-parameters, so a trained policy is rendered from Python: pgjax.render_episode(env,
-policy=result)).
+[--overwrite] (one episode of a random policy as a GIF).
 """
 
 from __future__ import annotations
