@@ -31,6 +31,7 @@ from pgjax.envs import (
     registered_envs,
 )
 from pgjax.envs.core import make_timestep
+from pgjax.envs.gymnasium import from_gymnasium, to_gymnasium, to_gymnasium_vector
 from pgjax.estimators import estimate_gradient
 from pgjax.export import export_policy
 from pgjax.nets import Network, make_policy, make_value
@@ -85,6 +86,7 @@ __all__ = [
     "check_env",
     "env_factory",
     "estimate_gradient",
+    "from_gymnasium",
     "estimators",
     "exact",
     "export_policy",
@@ -108,6 +110,8 @@ __all__ = [
     "runs",
     "search",
     "search_algo",
+    "to_gymnasium",
+    "to_gymnasium_vector",
     "train",
     "writers",
 ]
