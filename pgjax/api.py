@@ -35,6 +35,7 @@ from pgjax.algos import (
 from pgjax.envs.core import Environment
 from pgjax.envs.registry import make, registered_envs
 from pgjax.export import export_policy
+from pgjax.sharding import DeviceLayout, device_layout, place_carry
 from pgjax.trainer import (
     BatchedTrainer,
     Progress,
@@ -265,7 +266,8 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
           out: str | Path | None = None, overwrite: bool = False,
           resume: str | Path | None = None, checkpoint_every: int | None = None,
           keep_checkpoints: int = 3, loggers: Sequence[MetricLogger] = (),
-          stop_on_nonfinite: bool = True, **settings: Any) -> Result:
+          stop_on_nonfinite: bool = True, devices: int | str | None = None,
+          env_devices: int = 1, **settings: Any) -> Result:
     """Train ``algo`` on ``env``: validate, compile once, run, evaluate.
 
     Args:
@@ -295,6 +297,12 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
         stop_on_nonfinite: stop with ``NonFiniteError`` (naming the iteration, the metric
             and the last good checkpoint) when a learner metric or parameter becomes NaN
             or infinite.
+        devices: run over this many devices (``"all"``: every device; default one), a
+            mesh of ``runs x envs`` (see ``pgjax.sharding``): the runs (seeds x
+            configurations) split over ``devices / env_devices``, results bitwise those
+            of one device.
+        env_devices: devices that share one run's environments (gradients and normaliser
+            statistics reduced across them; equal to one device up to reduction order).
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos
             NAME``); ``total_steps`` is the budget of environment steps.
 
@@ -335,6 +343,10 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
     sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
     num_runs = math.prod(len(v) for v in sweep_values.values()) * int(num_seeds)
     built = build(env, algo, env_options, num_runs, **settings)
+    layout = device_layout(devices, env_devices, num_runs=num_runs,
+                           num_envs=None if built.trainer.population is not None
+                           else built.trainer.num_envs)
+    trainer = built.trainer.on_devices(layout)
     hparams = built.hparams
     combos: list[dict[str, float]] = [{}]
     if sweep_values:
@@ -342,10 +354,12 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
     batched = num_runs > 1 or bool(sweep_values)
     if batched:
         program: Trainer | BatchedTrainer = BatchedTrainer(
-            built.trainer, num_runs, 0 if sweep_values else None)
+            trainer, num_runs, 0 if sweep_values else None)
         key: PRNGKey = run_keys(seed, num_seeds, len(combos))
     else:
-        program, key = built.trainer, jax.random.key(int(seed))
+        program, key = trainer, jax.random.key(int(seed))
+    if layout is not None:
+        key, hparams = place_inputs(layout, key, hparams, batched, bool(sweep_values))
     config = run_config(built.env_name or built.trainer.env.name, built.algo_name, seed,
                         num_seeds, sweep_values, built.env_options, built.settings)
     if out is None and resume is None:
@@ -355,6 +369,15 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
     return _train_in_folder(program, key, hparams, built, config, combos, num_runs, batched,
                             callback, num_chunks, out, overwrite, resume, checkpoint_every,
                             keep_checkpoints, loggers, stop_on_nonfinite)
+
+
+def place_inputs(layout: DeviceLayout, key: PRNGKey, hparams: Any, batched: bool,
+                 swept: bool) -> tuple[PRNGKey, Any]:
+    """The run keys split over the mesh's ``runs`` axis (replicated for one run), the
+    hyperparameters too when they are swept (one configuration per run)."""
+    split = layout.runs_sharding() if batched and layout.runs > 1 else layout.replicated()
+    return (jax.device_put(key, split),
+            jax.device_put(hparams, split if swept else layout.replicated()))
 
 
 def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
@@ -388,6 +411,8 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
             raise ValueError(f"the checkpoint of {str(path)!r} is of a run of "
                              f"{meta.get('num_iterations')} iterations, not {iterations}")
         chunk = int(meta["chunk"])
+        one = program.trainer if isinstance(program, BatchedTrainer) else program
+        carry = place_carry(one.layout, carry, batched)
         point = Resume(carry, step, metrics, chunk, float(meta.get("elapsed_s", 0.0)))
         last = path / "checkpoints" / str(step)
     else:

@@ -273,6 +273,17 @@ def _mean(x: np.ndarray) -> float | None:
     return float(np.mean(x)) if x.size else None
 
 
+def _devices_arg(text: str | None) -> int | str | None:
+    """``--devices``: ``all`` or a positive integer."""
+    if text is None or text == "all":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--devices={text!r} is not allowed: a positive integer or 'all'"
+                         ) from None
+
+
 def make_loggers(args: argparse.Namespace, out: Path, config: dict[str, Any], num_runs: int
                  ) -> list[Any]:
     """``--tensorboard`` (event files in ``out/tensorboard/run-<i>``) and ``--wandb``
@@ -362,6 +373,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         from pgjax.trainer import sweep_grid
 
         _, combos = sweep_grid(hparams, sweeps, args.seeds)
+    from pgjax.sharding import device_layout
+
+    devices = _devices_arg(args.devices)
+    device_layout(devices, args.env_devices, num_runs=num_runs,  # refused before writing
+                  num_envs=None if trainer.population is not None else trainer.num_envs)
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
                         trainer.settings)
     if args.resume:
@@ -397,7 +413,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             callback=bar, env_options=env_options or None, out=None if args.resume else out,
             overwrite=True, resume=out if args.resume else None,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
-            loggers=loggers, **settings)
+            loggers=loggers, devices=devices, env_devices=args.env_devices,
+            **settings)
     except TrainingInterrupted as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 130
@@ -674,6 +691,12 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     train.add_argument("--wandb", action="store_true",
                        help="log to Weights & Biases (pip install \"pgjax-rl[wandb]\"; "
                             "WANDB_MODE=offline for no network)")
+    train.add_argument("--devices", default=None, metavar="N|all",
+                       help="run over N devices (all: every device); a mesh of runs x envs "
+                            "(default one device)")
+    train.add_argument("--env-devices", type=int, default=1, dest="env_devices", metavar="M",
+                       help="devices that share one run's environments (default 1: the "
+                            "devices split the runs)")
     train.add_argument("--wandb-project", default=None, dest="wandb_project",
                        help="the W&B project (default wandb's)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")

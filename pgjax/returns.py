@@ -215,6 +215,12 @@ def normalize_advantages(advantage: Array) -> Array:
 
 
 def explained_variance(prediction: Array, target: Array) -> Array:
-    """``1 - Var[target - prediction] / Var[target]`` over ``[N]`` (NaN for a constant target)."""
+    """``1 - Var[target - prediction] / Var[target]`` over ``[N]`` (NaN for a constant target).
+
+    The inputs pass an optimisation barrier: otherwise XLA fuses these reductions into the
+    computation of the values differently for different numbers of batched runs, and a run
+    sharded over devices would differ in the last bit from the unsharded run.
+    """
+    prediction, target = jax.lax.optimization_barrier((prediction, target))
     var = jnp.var(target)
     return jnp.where(var > 0, 1.0 - jnp.var(target - prediction) / var, jnp.nan)

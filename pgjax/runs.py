@@ -421,7 +421,12 @@ class RunFolder(DriveHooks):
         self.metrics = [dict(resume.metrics)] if resume.metrics else []
         self.last_saved = resume.done
         self.last_checkpoint = last_checkpoint
-        rows = self._rows(resume.metrics, 0) if resume.metrics else []
+        rows = []
+        axis = self.program.time_axis
+        for first in range(0, resume.done, resume.chunk):  # the rows as the chunks wrote them
+            part = {k: np.take(v, np.arange(first, min(first + resume.chunk, resume.done)),
+                               axis=axis) for k, v in resume.metrics.items()}
+            rows += self._rows(part, first)
         write_jsonl(jsonl, rows)
         if rows:
             write_csv(csv_path, rows)

@@ -19,6 +19,7 @@ of a single call, because iteration ``i`` always draws its randomness from
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -44,6 +45,7 @@ from pgjax.rollout import (
     training_env,
 )
 from pgjax.settings import check_fields, setting
+from pgjax.sharding import RUNS, DeviceLayout, shard_envs
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape
 
 _EVAL_STREAM = 2**31 - 1  # fold_in index of the evaluation key, never an iteration
@@ -190,6 +192,14 @@ class Trainer:
         self._wrapped = env if self.population is not None else training_env(
             env, self.episode_mode)
         self.settings: dict[str, Any] = dict(settings or {})
+        self.layout: DeviceLayout | None = None  # see ``on_devices``
+
+    def on_devices(self, layout: DeviceLayout | None) -> Trainer:
+        """This trainer with its environment batch split over ``layout``'s ``envs`` axis
+        (a copy; ``None``: one device). ``pgjax.train(devices=..., env_devices=...)``."""
+        out = copy.copy(self)
+        out.layout = layout
+        return out
 
     # -- pure pieces -------------------------------------------------------------------
     def init(self, key: PRNGKey, hparams: Any, env_params: Any = None) -> TrainCarry:
@@ -198,7 +208,8 @@ class Trainer:
         k_learner, k_env, k_run = jax.random.split(key, 3)
         return TrainCarry(
             learner_state=self.learner.init(k_learner, hparams),
-            rollout=reset_batch(k_env, self._wrapped, params, self.num_envs),
+            rollout=shard_envs(reset_batch(k_env, self._wrapped, params, self.num_envs),
+                               self.layout),
             iteration=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.float32),
             key=k_run,
@@ -219,12 +230,14 @@ class Trainer:
             return self.learner.act(k, state, obs)  # type: ignore[no-any-return]
 
         if self.episode_mode:
-            rc = reset_batch(k_reset, self._wrapped, params, self.num_envs)
+            rc = shard_envs(reset_batch(k_reset, self._wrapped, params, self.num_envs),
+                            self.layout)
             rc, batch = rollout_episodes(k_roll, self._wrapped, params, act_fn, rc,
                                          self.num_steps, self.learner.env_action)
         else:
             rc, batch = rollout_stream(k_roll, self._wrapped, params, act_fn, carry.rollout,
                                        self.num_steps, self.learner.env_action)
+        rc, batch = shard_envs(rc, self.layout), shard_envs(batch, self.layout, axis=1)
         state, learner_metrics = self.learner.update(state, batch, k_update, hparams)
         summary = summarize_episodes(batch.episode)
         env_steps = carry.env_steps + jnp.sum(batch.valid).astype(jnp.float32)
@@ -456,6 +469,13 @@ class BatchedTrainer:
         self.num_iterations = trainer.num_iterations
         self.steps_per_iteration = trainer.steps_per_iteration
         self.time_axis = 0 if self.num_runs == 1 else 1
+        layout = trainer.layout
+        # The runs axis of the mesh, when there is one: vmap's batch dimension is split
+        # over it, so each device runs its own runs.
+        self._spmd = RUNS if layout is not None and layout.runs > 1 else None
+
+    def _vmap(self, fn: Callable[..., Any], in_axes: Any) -> Callable[..., Any]:
+        return jax.vmap(fn, in_axes=in_axes, spmd_axis_name=self._spmd)
 
     def _one(self, hparams: Any) -> Any:
         if self.hparams_axis is None:
@@ -465,7 +485,7 @@ class BatchedTrainer:
     def init(self, keys: PRNGKey, hparams: Any) -> TrainCarry:
         if self.num_runs == 1:
             return self.trainer.init(keys[0], self._one(hparams))
-        return jax.vmap(self.trainer.init, in_axes=(0, self.hparams_axis))(  # type: ignore
+        return self._vmap(self.trainer.init, (0, self.hparams_axis))(  # type: ignore
             keys, hparams)
 
     def run(self, carry: TrainCarry, hparams: Any, num_iterations: int,
@@ -474,14 +494,14 @@ class BatchedTrainer:
         if self.num_runs == 1:
             return self.trainer.run(carry, self._one(hparams), num_iterations, None, start,
                                     limit)
-        return jax.vmap(  # type: ignore[no-any-return]
+        return self._vmap(  # type: ignore[no-any-return]
             lambda c, h: self.trainer.run(c, h, num_iterations, None, start, limit),
-            in_axes=(0, self.hparams_axis))(carry, hparams)
+            (0, self.hparams_axis))(carry, hparams)
 
     def finish(self, carry: TrainCarry) -> Array:
         if self.num_runs == 1:
             return self.trainer.finish(carry)
-        return jax.vmap(self.trainer.finish)(carry)  # type: ignore[no-any-return]
+        return self._vmap(self.trainer.finish, 0)(carry)  # type: ignore[no-any-return]
 
     def finalize(self, out: TrainOutput) -> TrainOutput:
         """The outputs with the leading run axis."""
@@ -705,8 +725,23 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     # last one masks the iterations past its end.
     limit = num_iterations if num_iterations % chunk else None
     length = chunk
-    run_fn: Any = jax.jit(lambda c, h, i0: program.run(c, h, length, start=i0, limit=limit))
-    compiled = run_fn.lower(carry, hparams, jnp.zeros((), jnp.int32)).compile()
+    # The chunk takes and returns the carry's leaves (a flat list), so that the compiled
+    # chunk's input shardings can be read back without rebuilding the carry's classes.
+    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
+
+    def run_flat(leaves: list[Array], h: list[Array], i0: Array
+                 ) -> tuple[list[Array], Metrics]:
+        c, m = program.run(jax.tree.unflatten(carry_def, leaves),
+                           jax.tree.unflatten(hparams_def, h), length, start=i0, limit=limit)
+        return jax.tree.leaves(c), m
+
+    leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
+    compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
+                                       jnp.zeros((), jnp.int32)).compile()
+    # On a mesh the partitioner may lay the carry out otherwise than it came in: every
+    # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
+    carry_in = compiled.input_shardings[0][0]
+    sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
     finite_fn = jax.jit(lambda c: _finite_per_run(program, c))
     compile_s = time.perf_counter() - t0
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
@@ -714,7 +749,10 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     offset = 0.0 if resume is None else float(resume.elapsed_s)
     first_done, steps0 = done, _steps_before(chunks, time_axis)
     while done < num_iterations:
-        carry, metrics = compiled(carry, hparams, jnp.asarray(done, jnp.int32))
+        if sharded:
+            leaves = jax.device_put(leaves, carry_in)
+        leaves, metrics = compiled(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
+        carry = jax.tree.unflatten(carry_def, leaves)
         host = {k: np.asarray(v) for k, v in metrics.items()}
         if done + chunk > num_iterations:
             valid = num_iterations - done

@@ -371,3 +371,13 @@ def test_train_with_tensorboard_and_wandb_then_plot(tmp_path: Path,
     assert len(list(run.glob("wandb/offline-run-*/run-*.wandb"))) == 2  # one per seed
     assert main(["plot", str(run), "--out", str(tmp_path / "curves.png")]) == 0
     assert (tmp_path / "curves.png").stat().st_size > 1000
+
+
+def test_a_device_request_that_cannot_be_met_writes_nothing(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert main(["train", "--devices", "64", "--out", str(out), "--quiet"]) == 2
+    assert "devices=64 is not allowed: this machine has" in capsys.readouterr().err
+    assert main(["train", "--devices", "two", "--out", str(out), "--quiet"]) == 2
+    assert "--devices='two' is not allowed" in capsys.readouterr().err
+    assert not out.exists()

@@ -1,0 +1,120 @@
+"""The multi-device checks of tests/test_devices.py, run in a subprocess with four forced
+host devices (XLA_FLAGS must be set before JAX starts, so not in the test process).
+
+Usage: python tests/devices_check.py OUT.json WORKDIR; writes one JSON object of results.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                           " --xla_force_host_platform_device_count=4").strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+import pgjax  # noqa: E402
+from pgjax.runs import TrainingInterrupted  # noqa: E402
+
+SMALL = dict(num_envs=4, num_steps=32, total_steps=8 * 4 * 32, eval_episodes=3)
+
+
+def leaves_equal(a: object, b: object) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(
+        np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+        for x, y in zip(la, lb, strict=True))
+
+
+def metrics_equal(a: pgjax.Result, b: pgjax.Result) -> list[str]:
+    return [k for k in a.metrics
+            if not np.array_equal(a.metrics[k], b.metrics[k], equal_nan=True)]
+
+
+def max_param_gap(a: pgjax.Result, b: pgjax.Result) -> float:
+    gaps = [float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+            for x, y in zip(jax.tree.leaves(a.state.params), jax.tree.leaves(b.state.params),
+                            strict=True)]
+    return max(gaps)
+
+
+def error_of(fn: object) -> str:
+    try:
+        fn()  # type: ignore[operator]
+    except ValueError as exc:
+        return str(exc)
+    return ""
+
+
+def main() -> None:
+    out, work = Path(sys.argv[1]), Path(sys.argv[2])
+    res: dict[str, object] = {"devices": len(jax.devices())}
+    # runs axis: 8 seeds over 4 devices against the same 8 seeds on one device
+    one = pgjax.train("CartPole-v1", "ppo", num_seeds=8, **SMALL)
+    four = pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=4, **SMALL)
+    res["runs_state_equal"] = leaves_equal(one.state, four.state)
+    res["runs_metrics_differ"] = metrics_equal(one, four)
+    res["runs_eval_equal"] = bool(np.array_equal(one.eval_returns, four.eval_returns))
+    res["runs_sharded"] = len(jax.tree.leaves(four.state)[0].sharding.device_set) \
+        if hasattr(jax.tree.leaves(four.state)[0], "sharding") else 0
+    sweep = {"learning_rate": [3e-4, 1e-3]}
+    a = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, **SMALL)
+    b = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=4, **SMALL)
+    res["sweep_state_equal"] = leaves_equal(a.state, b.state)
+    res["sweep_metrics_differ"] = metrics_equal(a, b)
+    # one run per device: XLA compiles a batch of one otherwise than a batch of several
+    c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
+    d = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, **SMALL)
+    res["one_per_device_param_gap"] = max_param_gap(c, d)
+    # envs axis: one run's 4 environments over 2 devices
+    base = pgjax.train("CartPole-v1", "ppo", **SMALL)
+    split = pgjax.train("CartPole-v1", "ppo", devices=2, env_devices=2, **SMALL)
+    res["envs_param_gap"] = max_param_gap(base, split)
+    res["envs_return_gap"] = float(np.nanmax(np.abs(
+        base.metrics["episode_return"] - split.metrics["episode_return"])))
+    res["envs_eval"] = [float(base.eval_returns.mean()), float(split.eval_returns.mean())]
+    full = pgjax.train("CartPole-v1", "ppo", eval_episodes=20)
+    full_split = pgjax.train("CartPole-v1", "ppo", eval_episodes=20, devices=2,
+                             env_devices=2)
+    res["envs_full_eval"] = [float(full.eval_returns.mean()),
+                             float(full_split.eval_returns.mean())]
+    curve = lambda r: np.nanmean(r.metrics["episode_return"][-100:])  # noqa: E731
+    res["envs_full_final_train_return"] = [float(curve(full)), float(curve(full_split))]
+    # a checkpoint of a sharded run resumes on one device as on four
+    whole = pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=4, out=work / "whole",
+                        num_chunks=4, **SMALL)
+    for name, devices in (("cut1", None), ("cut4", 4)):
+
+        def stop(p: pgjax.Progress) -> None:
+            if p.phase == "train" and p.iteration == 4:
+                os.kill(os.getpid(), signal.SIGINT)
+
+        with contextlib.suppress(TrainingInterrupted):
+            pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=4, out=work / name,
+                        num_chunks=4, callback=stop, **SMALL)
+        resumed = pgjax.train(resume=work / name, devices=devices)
+        res[f"resume_{name}_equal"] = (
+            leaves_equal(whole.state, resumed.state) and not metrics_equal(whole, resumed)
+            and (work / name / "metrics.jsonl").read_bytes()
+            == (work / "whole" / "metrics.jsonl").read_bytes())
+    # bad input, before compiling
+    res["err_too_many"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=8,
+                                                       **SMALL))
+    res["err_envs"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=4,
+                                                   env_devices=4, num_envs=6, num_steps=32,
+                                                   total_steps=1000))
+    res["err_runs"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", num_seeds=3,
+                                                   devices=4, **SMALL))
+    res["err_divide"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=4,
+                                                     env_devices=3, **SMALL))
+    out.write_text(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
