@@ -375,9 +375,10 @@ def place_inputs(layout: DeviceLayout, key: PRNGKey, hparams: Any, batched: bool
                  swept: bool) -> tuple[PRNGKey, Any]:
     """The run keys split over the mesh's ``runs`` axis (replicated for one run), the
     hyperparameters too when they are swept (one configuration per run)."""
+    from pgjax.distributed import to_mesh
+
     split = layout.runs_sharding() if batched and layout.runs > 1 else layout.replicated()
-    return (jax.device_put(key, split),
-            jax.device_put(hparams, split if swept else layout.replicated()))
+    return to_mesh(key, split), to_mesh(hparams, split if swept else layout.replicated())
 
 
 def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
@@ -388,6 +389,7 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
                      checkpoint_every: int | None, keep_checkpoints: int,
                      loggers: Sequence[MetricLogger], stop_on_nonfinite: bool) -> Result:
     """``train`` with a run folder: files after every chunk, checkpoints, resume."""
+    from pgjax.distributed import is_primary
     from pgjax.runs import (
         InterruptFlag,
         RunFolder,
@@ -417,8 +419,11 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
         last = path / "checkpoints" / str(step)
     else:
         assert out is not None
-        path, _ = prepare_run_dir(out, overwrite)
-        write_json(path / "config.json", config)
+        if is_primary():  # the other processes compute with it and write nothing
+            path, _ = prepare_run_dir(out, overwrite)
+            write_json(path / "config.json", config)
+        else:
+            path = Path(out)
         chunk = chunk_length(iterations, num_chunks)
     every = checkpoint_every or max(chunk, iterations // 4)
     meta = {"num_iterations": iterations, "chunk": chunk, "num_runs": num_runs,
@@ -436,9 +441,10 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
         folder.close()
     result = Result(result_out, timing, built, hparams, config, combos, num_runs, batched)
     result.run_dir = path
-    save_run_policies(path, result)
-    folder.write_summary(finished_summary(result_out, num_runs, result.timing, iterations))
-    discard_replaced(path)
+    if is_primary():
+        save_run_policies(path, result)
+        folder.write_summary(finished_summary(result_out, num_runs, result.timing, iterations))
+        discard_replaced(path)
     return result
 
 

@@ -317,6 +317,7 @@ def _resume_args(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     import pgjax
+    from pgjax import distributed
     from pgjax.api import run_config
     from pgjax.callbacks import ProgressBar
     from pgjax.runs import TrainingInterrupted, prepare_run_dir
@@ -324,6 +325,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pgjax.writers import plot_training_run, unique_run_dir, write_json
 
     # Everything is parsed and checked before anything is compiled or written.
+    request = distributed.request_from_environment()
+    if args.coordinator is not None or args.num_processes is not None \
+            or args.process_id is not None:
+        request = distributed.check_request(args.coordinator, args.num_processes,
+                                            args.process_id)
+    if request is not None:
+        if not (args.out or args.resume):
+            raise ValueError("several processes need one run folder: give --out (or "
+                             "--resume) on every process")
+        distributed.initialize(*request)
+    primary = distributed.is_primary()
     if args.no_cache:
         import jax
 
@@ -382,6 +394,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                         trainer.settings)
     if args.resume:
         out = Path(args.resume)
+    elif args.out and not primary:
+        out = Path(args.out)  # process 0 makes and writes it
     elif args.out:
         out = Path(args.out)
         out, moved = prepare_run_dir(out, args.overwrite)  # refused, or the old run moved aside
@@ -390,7 +404,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                   "run completes)", file=sys.stderr)
     else:
         out = unique_run_dir("runs", f"{args.env}-{args.algo}-seed{args.seed}")
-    loggers = make_loggers(args, out, config, num_runs)
+    loggers = make_loggers(args, out, config, num_runs) if primary else []
     steps = trainer.num_iterations * trainer.steps_per_iteration
     budget = trainer.settings.get("total_steps", steps)
     rounded = f" (total_steps {budget:,} rounded up to whole rollouts)" if steps != budget \
@@ -406,7 +420,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     verb = "resuming" if args.resume else "output"
     print(f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
           f"seed(s), {shape}; {verb} {out}", file=sys.stderr)
-    bar = None if args.quiet else ProgressBar()
+    bar = None if args.quiet or not primary else ProgressBar()
     try:
         result = pgjax.train(
             args.env, args.algo, seed=args.seed, num_seeds=args.seeds, sweep=sweeps or None,
@@ -422,6 +436,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"pgjax: {exc}; the metrics up to it are in {out}/metrics.jsonl and "
               f"{out}/summary.json says where", file=sys.stderr)
         return 3
+    if not primary:
+        distributed.barrier("pgjax train done")
+        return 0
     metrics = result.metrics
     greedy_first = bool(trainer.config.eval_deterministic)
     headline = "greedy" if greedy_first else "stochastic"
@@ -478,6 +495,7 @@ def cmd_train(args: argparse.Namespace) -> int:
               f"{c['eval_std'] or 0.0:.1f} over {args.seeds} seed(s) (per seed "
               f"{np.round(c['eval_per_seed'], 1).tolist()}); {other} return "
               f"{c[f'{other}_eval_mean']:.1f}{mark}")
+    distributed.barrier("pgjax train done")
     print(f"{headline} evaluation over {eval_n} episodes per run; compile "
           f"{result.timing['compile_s']:.1f}s, run {result.timing['run_s']:.1f}s, "
           f"{result.timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/")
@@ -697,6 +715,13 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     train.add_argument("--env-devices", type=int, default=1, dest="env_devices", metavar="M",
                        help="devices that share one run's environments (default 1: the "
                             "devices split the runs)")
+    train.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                       help="join several processes with jax.distributed (also "
+                            "PGJAX_COORDINATOR); process 0 writes the run folder")
+    train.add_argument("--num-processes", type=int, default=None, dest="num_processes",
+                       help="how many processes join (also PGJAX_NUM_PROCESSES)")
+    train.add_argument("--process-id", type=int, default=None, dest="process_id",
+                       help="this process, 0 .. num-processes - 1 (also PGJAX_PROCESS_ID)")
     train.add_argument("--wandb-project", default=None, dest="wandb_project",
                        help="the W&B project (default wandb's)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")

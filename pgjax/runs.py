@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgjax.distributed import is_primary, to_host
 from pgjax.trainer import (
     BatchedTrainer,
     Chunk,
@@ -201,8 +202,11 @@ def _flat(tree: Any) -> tuple[list[str], list[Any]]:
 def _manager(path: Path, keep: int | None = None) -> Any:
     import orbax.checkpoint as ocp
 
+    me = jax.process_index()  # one process writes (process 0) or reads (each its own)
+    several = {"multiprocessing_options": ocp.options.MultiprocessingOptions(
+        primary_host=me, active_processes={me})} if jax.process_count() > 1 else {}
     options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
-                                           enable_async_checkpointing=False)
+                                           enable_async_checkpointing=False, **several)
     return ocp.CheckpointManager(path.absolute(), options=options, item_names=("arrays", "meta"))
 
 
@@ -404,6 +408,7 @@ class RunFolder(DriveHooks):
         self.last_saved = 0
         self.csv_keys: list[str] | None = None
         self.last_checkpoint: Path | None = None
+        self.primary = is_primary()  # only process 0 writes
 
     @property
     def checkpoints(self) -> Path:
@@ -413,14 +418,17 @@ class RunFolder(DriveHooks):
         """Begin the metric files: empty for a new run; for a resumed one, exactly the
         rows of the checkpoint's iterations (rows written after it are dropped)."""
         jsonl, csv_path = self.path / "metrics.jsonl", self.path / "metrics.csv"
+        if resume is not None:
+            self.metrics = [dict(resume.metrics)] if resume.metrics else []
+            self.last_saved = resume.done
+            self.last_checkpoint = last_checkpoint
+        if not self.primary:
+            return
         if resume is None:
             for p in (jsonl, csv_path, self.path / "progress.jsonl"):
                 if p.exists():
                     p.unlink()
             return
-        self.metrics = [dict(resume.metrics)] if resume.metrics else []
-        self.last_saved = resume.done
-        self.last_checkpoint = last_checkpoint
         rows = []
         axis = self.program.time_axis
         for first in range(0, resume.done, resume.chunk):  # the rows as the chunks wrote them
@@ -441,6 +449,8 @@ class RunFolder(DriveHooks):
         return metrics_rows(metrics, self.steps_per_iteration, first_iteration=start)
 
     def _append(self, rows: list[dict[str, Any]], progress: Mapping[str, Any] | None) -> None:
+        if not self.primary:
+            return
         if rows:
             append_text(self.path / "metrics.jsonl", _jsonl(rows))
             csv_path = self.path / "metrics.csv"
@@ -476,8 +486,10 @@ class RunFolder(DriveHooks):
         metrics = {k: np.concatenate([m[k] for m in self.metrics], axis=axis)
                    for k in self.metrics[0]}
         meta = {**self.meta, "iteration": chunk.done, "elapsed_s": chunk.progress.elapsed_s}
-        self.last_checkpoint = save_checkpoint(self.checkpoints, chunk.carry, metrics, meta,
-                                               self.keep)
+        carry = to_host(chunk.carry)  # every process takes part in gathering it
+        if self.primary:
+            save_checkpoint(self.checkpoints, carry, metrics, meta, self.keep)
+        self.last_checkpoint = self.checkpoints / str(chunk.done)
         self.last_saved = chunk.done
 
     def nonfinite(self, chunk: Chunk, report: NonFinite) -> str | None:
@@ -492,7 +504,8 @@ class RunFolder(DriveHooks):
         return where
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
-        write_json(self.path / "summary.json", summary)
+        if self.primary:
+            write_json(self.path / "summary.json", summary)
 
     def close(self) -> None:
         for logger in self.loggers:

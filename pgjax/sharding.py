@@ -131,8 +131,10 @@ def place_carry(layout: DeviceLayout | None, carry: Any, batched: bool) -> Any:
     (the partitioner splits the environments where the trainer constrains them)."""
     if layout is None:
         return carry
+    from pgjax.distributed import to_mesh
+
     split = layout.runs_sharding() if batched and layout.runs > 1 else layout.replicated()
-    return jax.device_put(carry, split)
+    return to_mesh(carry, split)
 
 
 __all__ = ["DeviceLayout", "ENVS", "RUNS", "device_layout", "place_carry", "shard_envs"]

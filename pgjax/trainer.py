@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pgjax.distributed import multiprocess, to_host
 from pgjax.envs.core import Environment
 from pgjax.envs.spaces import Discrete
 from pgjax.ops import masked_mean
@@ -753,13 +754,13 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
             leaves = jax.device_put(leaves, carry_in)
         leaves, metrics = compiled(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
         carry = jax.tree.unflatten(carry_def, leaves)
-        host = {k: np.asarray(v) for k, v in metrics.items()}
+        host = {k: np.asarray(v) for k, v in to_host(metrics).items()}
         if done + chunk > num_iterations:
             valid = num_iterations - done
             host = {k: np.take(v, np.arange(valid), axis=time_axis) for k, v in host.items()}
         before, done = done, min(done + chunk, num_iterations)
         chunks.append(host)
-        steps = float(np.sum(np.asarray(carry.env_steps)))
+        steps = float(np.sum(np.asarray(to_host(carry.env_steps))))
         elapsed = time.perf_counter() - start
         returns = host["episode_return"]
         recent = float(np.nanmean(returns)) if np.isfinite(returns).any() else math.nan
@@ -772,7 +773,8 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         )
         record = Chunk(before, done, carry, host, progress)
         if stop_on_nonfinite:
-            report = nonfinite_report(host, np.asarray(finite_fn(carry)), before, time_axis)
+            report = nonfinite_report(host, np.asarray(to_host(finite_fn(carry))), before,
+                                      time_axis)
             if report is not None:
                 raise NonFiniteError(report, hooks.nonfinite(record, report))
         if callback is not None:
@@ -781,9 +783,11 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     jax.block_until_ready(carry)
     run_s = time.perf_counter() - start
     metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
-    eval_returns = jax.jit(program.finish)(carry)
-    total = float(np.sum(np.asarray(carry.env_steps)))
-    out = program.finalize(TrainOutput(carry.learner_state, metrics, eval_returns))
+    eval_returns = to_host(jax.jit(program.finish)(carry))
+    total = float(np.sum(np.asarray(to_host(carry.env_steps))))
+    # Spread over several processes, the state comes back whole on each (as numpy).
+    state = to_host(carry.learner_state) if multiprocess() else carry.learner_state
+    out = program.finalize(TrainOutput(state, metrics, eval_returns))
     return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9))
 
 

@@ -6,6 +6,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from pgjax.envs.core import TabularModel
@@ -109,8 +110,9 @@ class Bandit(OneStepGame):
 
 
 ROCK, PAPER, SCISSORS = 0, 1, 2
-# PAYOFF[a, b]: the agent's reward for playing a against b.
-PAYOFF = jnp.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+# PAYOFF[a, b]: the agent's reward for playing a against b (numpy: importing pgjax must not
+# start JAX's backend, or jax.distributed.initialize could not run after it).
+PAYOFF = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]], np.float32)
 
 
 @struct.dataclass
