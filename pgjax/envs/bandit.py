@@ -149,7 +149,7 @@ class RockPaperScissors(OneStepGame):
         return Discrete(3)
 
     def expected_rewards(self, params: RPSParams) -> Array:
-        return PAYOFF @ params.opponent
+        return jnp.asarray(PAYOFF) @ params.opponent
 
     def sample_reward(
         self,
@@ -161,4 +161,4 @@ class RockPaperScissors(OneStepGame):
         model: TabularModel,
     ) -> Array:
         opponent_action = jax.random.choice(key, 3, p=params.opponent)
-        return PAYOFF[action, opponent_action]
+        return jnp.asarray(PAYOFF)[action, opponent_action]
