@@ -15,6 +15,7 @@ configuration (the same seeds across configurations).
 from __future__ import annotations
 
 import math
+import shutil
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -321,7 +322,10 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
                              "run writes into its own folder")
         recorded = resume_settings(resume, env, algo, seed, num_seeds, sweep, env_options,
                                    settings)
-        env, algo = recorded["env"], recorded["algo"]
+        # the objects given (an (env, params) pair, an AlgoSpec) are kept once their names
+        # match the run's; otherwise the run's names are made again
+        env = recorded["env"] if env is None else env
+        algo = recorded["algo"] if algo is None else algo
         seed, num_seeds = recorded["seed"], recorded["num_seeds"]
         sweep, env_options = recorded["sweep"], recorded["env_options"]
         settings = {k: v for k, v in recorded.items() if k not in RUN_KEYS}
@@ -389,7 +393,7 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
                      checkpoint_every: int | None, keep_checkpoints: int,
                      loggers: Sequence[MetricLogger], stop_on_nonfinite: bool) -> Result:
     """``train`` with a run folder: files after every chunk, checkpoints, resume."""
-    from pgjax.distributed import is_primary
+    from pgjax.distributed import barrier, is_primary, multiprocess
     from pgjax.runs import (
         InterruptFlag,
         RunFolder,
@@ -409,6 +413,9 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
         path = Path(resume)
         abstract = jax.eval_shape(program.init, key, hparams)
         carry, metrics, meta, step = load_checkpoint(path / "checkpoints", abstract)
+        if is_primary():  # unreadable newer checkpoints would block saving those steps again
+            for skipped in meta.get("skipped_steps", []):
+                shutil.rmtree(path / "checkpoints" / str(skipped), ignore_errors=True)
         if int(meta.get("num_iterations", -1)) != iterations:
             raise ValueError(f"the checkpoint of {str(path)!r} is of a run of "
                              f"{meta.get('num_iterations')} iterations, not {iterations}")
@@ -419,6 +426,13 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
         last = path / "checkpoints" / str(step)
     else:
         assert out is not None
+        if multiprocess():  # every process refuses a taken folder alike, before any writes
+            from pgjax.runs import holds_run
+
+            if holds_run(Path(out)) and not overwrite:
+                raise ValueError(f"out={str(out)!r} already holds a run; choose another "
+                                 "folder, resume it or pass overwrite=True")
+            barrier("pgjax train folder checked")
         if is_primary():  # the other processes compute with it and write nothing
             path, _ = prepare_run_dir(out, overwrite)
             write_json(path / "config.json", config)
@@ -454,9 +468,11 @@ def save_run_policies(path: Path, result: Result) -> None:
 
     description = {key: result.config.get(key) for key in ("env", "algo", "env_options")}
     description["settings"] = {k: v for k, v in result.config.items() if k not in RUN_KEYS}
+    seeds = max(1, result.num_runs // max(1, len(result.combos)))
     for run in range(result.num_runs):
         save_policy(path / "policy" / f"run-{run}", result.trainer.learner,
-                    result._state_of(run), {**description, "run": run})
+                    result._state_of(run), {**description, "run": run,
+                                            "hparams": result.combos[run // seeds]})
 
 
 RUN_KEYS = ("env", "algo", "seed", "num_seeds", "sweep", "env_options")

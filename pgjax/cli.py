@@ -392,6 +392,14 @@ def cmd_train(args: argparse.Namespace) -> int:
                   num_envs=None if trainer.population is not None else trainer.num_envs)
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
                         trainer.settings)
+    if request is not None and args.out and not args.resume:
+        from pgjax.runs import holds_run
+
+        # every process refuses a taken folder alike, before process 0 writes anything
+        if holds_run(Path(args.out)) and not args.overwrite:
+            raise ValueError(f"--out {args.out!r} already holds a run; choose another folder, "
+                             "resume it (--resume) or pass --overwrite")
+        distributed.barrier("pgjax cli folder checked")
     if args.resume:
         out = Path(args.resume)
     elif args.out and not primary:
@@ -548,9 +556,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from pgjax.render import render_episode
 
         if env is None:
+            if not policy.info.get("env"):
+                raise ValueError(f"--render: {str(policy.path)!r} does not record its "
+                                 "environment")
             env, params = pgjax.make(policy.info["env"],
                                      **dict(policy.info.get("env_options") or {}))
-        shown = render_episode(env, params, policy=policy, path=args.render, seed=args.seed,
+        draw: Any = policy
+        if not policy.greedy:  # a sampling policy draws each step with its own key
+            import jax
+
+            keys = iter(jax.random.split(jax.random.key(args.seed), 100_000))
+            draw = lambda obs: policy(obs, next(keys))  # noqa: E731
+        shown = render_episode(env, params, policy=draw, path=args.render, seed=args.seed,
                                max_steps=args.max_steps, overwrite=True)
         print(f"pgjax: one episode ({shown.num_steps} steps, return "
               f"{shown.episode_return:.2f}) drawn to {shown.path}")

@@ -272,11 +272,12 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
     A checkpoint that cannot be read (cut off, damaged) is skipped for the one before it.
 
     Returns:
-        ``(carry, metrics, meta, step)``.
+        ``(carry, metrics, meta, step)``; ``meta["skipped_steps"]`` lists the newer
+        checkpoints that could not be read.
 
     Raises:
         ValueError: no checkpoint can be read, or the checkpoint's carry does not fit this
-            run (another algorithm, environment or shape).
+            run (``CheckpointMismatchError``: another algorithm, environment or shape).
     """
     import orbax.checkpoint as ocp
 
@@ -298,7 +299,7 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
                 target[f"metric_{i:04d}"] = np.zeros(tuple(shape), np.dtype(dtype))
             restored = manager.restore(s, args=ocp.args.Composite(
                 arrays=ocp.args.StandardRestore(target)))
-        except ValueError:
+        except CheckpointMismatchError:
             raise
         except Exception as exc:  # a damaged checkpoint: try the one before
             errors.append(f"{s}: {type(exc).__name__}: {exc}")
@@ -317,7 +318,7 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
         carry = jax.tree.unflatten(jax.tree.structure(abstract_carry), out_leaves)
         metrics = {name: np.asarray(arrays[f"metric_{i:04d}"])
                    for i, name in enumerate(meta["metric_names"])}
-        return carry, metrics, dict(meta), s
+        return carry, metrics, {**dict(meta), "skipped_steps": [t for t in steps if t > s]}, s
     raise ValueError(f"no checkpoint in {str(folder)!r} could be read: " + "; ".join(errors))
 
 
@@ -325,21 +326,28 @@ def _stored_dtype(leaf: Any) -> Any:
     return np.uint32 if _is_key(leaf) else np.dtype(leaf.dtype)
 
 
+class CheckpointMismatchError(ValueError):
+    """A readable checkpoint whose carry does not fit the run being resumed."""
+
+
 def _check_fits(meta: Mapping[str, Any], names: list[str], leaves: list[Any],
                 where: Path) -> None:
     if meta.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {str(where)!r} has format {meta.get('format')!r}; this "
-                         f"pgjax reads format {CHECKPOINT_FORMAT}")
+        raise CheckpointMismatchError(
+            f"checkpoint {str(where)!r} has format {meta.get('format')!r}; this pgjax reads "
+            f"format {CHECKPOINT_FORMAT}")
     stored = meta["carry_paths"]
     if list(stored) != names:
-        raise ValueError(f"checkpoint {str(where)!r} holds the state of another learner "
-                         f"({len(stored)} arrays, not {len(names)}): it does not fit this run")
+        raise CheckpointMismatchError(
+            f"checkpoint {str(where)!r} holds the state of another learner ({len(stored)} "
+            f"arrays, not {len(names)}): it does not fit this run")
     for name, shape, leaf in zip(names, meta["carry_shapes"], leaves, strict=True):
         want = list(jax.eval_shape(jax.random.key_data, leaf).shape) if _is_key(leaf) \
             else list(leaf.shape)
         if list(shape) != want:
-            raise ValueError(f"checkpoint {str(where)!r}: {name} has shape {tuple(shape)}, this "
-                             f"run's has {tuple(want)}: it does not fit this run")
+            raise CheckpointMismatchError(
+                f"checkpoint {str(where)!r}: {name} has shape {tuple(shape)}, this run's has "
+                f"{tuple(want)}: it does not fit this run")
 
 
 # --------------------------------------------------------------------------- Ctrl-C
@@ -473,6 +481,10 @@ class RunFolder(DriveHooks):
                       "elapsed_s": round(p.elapsed_s, 6), "steps_per_s": round(p.steps_per_s, 3)})
         end = chunk.done >= self.program.num_iterations
         asked = self.interrupt is not None and self.interrupt.requested
+        if jax.process_count() > 1:  # every process stops at the same boundary
+            from jax.experimental import multihost_utils
+
+            asked = bool(np.any(multihost_utils.process_allgather(np.int32(asked))))
         if end or asked or chunk.done - self.last_saved >= self.checkpoint_every:
             self.save(chunk)
         if asked and not end:

@@ -531,10 +531,11 @@ class Timing(NamedTuple):
     env_steps_per_s: float
 
 
-# Metrics the trainer itself reports (episode statistics, step counts); every other metric
+# Metrics the trainer itself reports (episode statistics, step counts) and learner metrics
+# that are NaN by design (explained variance of a constant target); every other metric
 # comes from the learner's update and must be finite.
 TRAINER_METRICS = frozenset({"episode_return", "episode_length", "num_episodes", "env_steps",
-                             "simulated_steps", "center_return"})
+                             "simulated_steps", "center_return", "explained_variance"})
 
 
 class Chunk(NamedTuple):
@@ -573,13 +574,15 @@ class NonFiniteError(FloatingPointError):
         checkpoint: the last good checkpoint's folder (``None`` without a run folder).
     """
 
-    def __init__(self, report: NonFinite, checkpoint: str | None = None):
-        where = f" in run {report.run}" if report.run else ""
+    def __init__(self, report: NonFinite, checkpoint: str | None = None,
+                 folder: bool = False, several: bool = False):
+        where = f" in run {report.run}" if several else ""
         if report.metric == "parameters":
             what = f"the learner state (parameters) is not finite by iteration {report.iteration}"
         else:
             what = f"{report.metric} is not finite at iteration {report.iteration}"
         last = (f"; the last good checkpoint is {checkpoint}" if checkpoint
+                else "; no checkpoint was written yet" if folder
                 else "; no checkpoint was written (no run folder)")
         super().__init__(f"training stopped: {what}{where}{last}. Lower the learning rate or "
                          "pass stop_on_nonfinite=False to train on")
@@ -611,14 +614,15 @@ class DriveHooks:
         return None
 
 
-def _all_finite(tree: Any) -> Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)
+def _all_finite(tree: Any, nan_only: bool = False) -> Array:
+    check = (lambda x: ~jnp.isnan(x)) if nan_only else jnp.isfinite
+    leaves = [jnp.all(check(x)) for x in jax.tree.leaves(tree)
               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
 def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, start: int,
-                     time_axis: int) -> NonFinite | None:
+                     time_axis: int, nan_only: bool = False) -> NonFinite | None:
     """The first non-finite learner metric of a chunk (iteration-wise, then by name), or
     ``"parameters"`` at the chunk's end when only the state is non-finite; ``None`` when
     everything is finite.
@@ -628,6 +632,7 @@ def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, s
         state_finite: ``[]`` or ``[runs]`` booleans, the learner state finite per run.
         start: iterations done before the chunk.
         time_axis: the iteration axis of ``metrics`` (0 or 1).
+        nan_only: only NaN counts (gradient-free methods keep -inf fitness on purpose).
     """
     first: NonFinite | None = None
     for name in sorted(metrics):
@@ -636,7 +641,7 @@ def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, s
         values = np.asarray(metrics[name])
         if not np.issubdtype(values.dtype, np.inexact):
             continue
-        bad = ~np.isfinite(values)
+        bad = np.isnan(values) if nan_only else ~np.isfinite(values)
         if not bad.any():
             continue
         runs_first = np.moveaxis(bad, time_axis, -1).reshape(-1, bad.shape[time_axis])
@@ -707,7 +712,9 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     if resume is not None:
         chunk = resume.chunk
     elif chunk is None:
-        chunk = chunk_length(num_iterations, num_chunks) if callback else num_iterations
+        # every process must cut the run alike, whether or not it shows progress
+        chunk = chunk_length(num_iterations, num_chunks) if callback or multiprocess() \
+            else num_iterations
     if not 1 <= chunk <= num_iterations:
         raise ValueError(f"chunk={chunk} is not allowed: 1 .. {num_iterations} iterations")
     time_axis = program.time_axis
@@ -724,26 +731,30 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         carry = resume.carry
     # One compiled chunk serves every chunk; when the chunks do not divide the run, the
     # last one masks the iterations past its end.
-    limit = num_iterations if num_iterations % chunk else None
-    length = chunk
     # The chunk takes and returns the carry's leaves (a flat list), so that the compiled
     # chunk's input shardings can be read back without rebuilding the carry's classes.
-    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
-
-    def run_flat(leaves: list[Array], h: list[Array], i0: Array
-                 ) -> tuple[list[Array], Metrics]:
-        c, m = program.run(jax.tree.unflatten(carry_def, leaves),
-                           jax.tree.unflatten(hparams_def, h), length, start=i0, limit=limit)
-        return jax.tree.leaves(c), m
-
     leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
-    compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
-                                       jnp.zeros((), jnp.int32)).compile()
-    # On a mesh the partitioner may lay the carry out otherwise than it came in: every
-    # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
-    carry_in = compiled.input_shardings[0][0]
-    sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
-    finite_fn = jax.jit(lambda c: _finite_per_run(program, c))
+    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
+    if done < num_iterations:  # (a resumed run that had ended compiles nothing)
+        limit = num_iterations if num_iterations % chunk else None
+        length = chunk
+
+        def run_flat(leaves: list[Array], h: list[Array], i0: Array
+                     ) -> tuple[list[Array], Metrics]:
+            c, m = program.run(jax.tree.unflatten(carry_def, leaves),
+                               jax.tree.unflatten(hparams_def, h), length, start=i0,
+                               limit=limit)
+            return jax.tree.leaves(c), m
+
+        compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
+                                           jnp.zeros((), jnp.int32)).compile()
+        # On a mesh the partitioner may lay the carry out otherwise than it came in: every
+        # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
+        carry_in = compiled.input_shardings[0][0]
+        sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
+        one = program.trainer if isinstance(program, BatchedTrainer) else program
+        nan_only = one.population is not None
+        finite_fn = jax.jit(lambda c: _finite_per_run(program, c, nan_only))
     compile_s = time.perf_counter() - t0
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
     start = time.perf_counter()
@@ -774,9 +785,11 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         record = Chunk(before, done, carry, host, progress)
         if stop_on_nonfinite:
             report = nonfinite_report(host, np.asarray(to_host(finite_fn(carry))), before,
-                                      time_axis)
+                                      time_axis, nan_only)
             if report is not None:
-                raise NonFiniteError(report, hooks.nonfinite(record, report))
+                raise NonFiniteError(report, hooks.nonfinite(record, report),
+                                     getattr(hooks, "path", None) is not None,
+                                     time_axis == 1)
         if callback is not None:
             callback(progress)
         hooks.chunk(record)
@@ -801,11 +814,13 @@ def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
     return float(np.sum(np.take(steps, -1, axis=time_axis)))
 
 
-def _finite_per_run(program: Trainer | BatchedTrainer, carry: TrainCarry) -> Array:
+def _finite_per_run(program: Trainer | BatchedTrainer, carry: TrainCarry, nan_only: bool
+                    ) -> Array:
     """Whether each run's learner state is finite: ``[]`` for one run, ``[runs]``."""
     if isinstance(program, BatchedTrainer) and program.num_runs > 1:
-        return jax.vmap(_all_finite)(carry.learner_state)  # type: ignore[no-any-return]
-    return _all_finite(carry.learner_state)
+        return jax.vmap(lambda s: _all_finite(s, nan_only))(  # type: ignore[no-any-return]
+            carry.learner_state)
+    return _all_finite(carry.learner_state, nan_only)
 
 
 def broadcast_hparams(hparams: Any, num_runs: int) -> Any:
