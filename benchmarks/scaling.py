@@ -15,7 +15,8 @@ speed-up. On a machine with several GPUs the same command measures real scaling:
 (with ``--forced 0`` to use the real devices instead of forced host ones).
 
 Rows: ``system``, ``task``, ``config`` (axis and devices), ``compile_s``, ``wall_s``,
-``env_steps_per_s`` (all runs' steps over the run's seconds, compile excluded), ``ratio``
+``env_steps_per_s`` (all runs' steps over the run's seconds, compile excluded),
+``final_train_return`` (mean training return of the last 10 iterations), ``ratio``
 (against one device on the same axis and task).
 """
 
@@ -45,9 +46,10 @@ def one(task: str, axis: str, devices: int, steps: int, forced: int) -> dict[str
     call = dict(num_seeds=4 if axis == "runs" else 1, devices=devices,
                 env_devices=devices if axis == "envs" else 1)
     code = (
-        "import json, sys, pgjax\n"
+        "import json, sys, numpy as np, pgjax\n"
         f"r = pgjax.train({task!r}, 'ppo', **{call!r}, **{settings!r})\n"
-        "print(json.dumps(r.timing))\n"
+        "ret = np.atleast_2d(r.metrics['episode_return'])[:, -10:]\n"
+        "print(json.dumps({**r.timing, 'final': float(np.nanmean(ret))}))\n"
     )
     env = dict(os.environ)
     if forced:
@@ -59,7 +61,8 @@ def one(task: str, axis: str, devices: int, steps: int, forced: int) -> dict[str
     return {"system": "pgjax", "task": task, "config": f"{axis} axis, {devices} device(s)",
             "axis": axis, "devices": devices, "forced_host_devices": forced,
             "compile_s": timing["compile_s"], "wall_s": timing["run_s"],
-            "env_steps": timing["env_steps"], "env_steps_per_s": timing["env_steps_per_s"]}
+            "env_steps": timing["env_steps"], "env_steps_per_s": timing["env_steps_per_s"],
+            "final_train_return": timing["final"]}
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:

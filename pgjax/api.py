@@ -300,8 +300,8 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             or infinite.
         devices: run over this many devices (``"all"``: every device; default one), a
             mesh of ``runs x envs`` (see ``pgjax.sharding``): the runs (seeds x
-            configurations) split over ``devices / env_devices``, results bitwise those
-            of one device.
+            configurations) split over ``devices / env_devices``, results those of one
+            device up to the order of XLA's reductions (see ``pgjax.sharding``).
         env_devices: devices that share one run's environments (gradients and normaliser
             statistics reduced across them; equal to one device up to reduction order).
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos

@@ -2,7 +2,9 @@
 
 ``runs``: the seeds and configurations of ``pgjax.train(num_seeds=..., sweep=...)``, which
 are independent, split across devices (``BatchedTrainer`` vmaps with
-``spmd_axis_name="runs"``); results are bitwise those of the unsharded runs.
+``spmd_axis_name="runs"``); results equal the unsharded runs up to the order of XLA's
+reductions, which on a CPU can depend on how many runs a device batches (bitwise in
+tests/test_devices.py's configuration, 1e-8 after one update in others).
 
 ``envs``: one run's batch of environments split across devices; the learner's update
 averages over the whole batch, so XLA's SPMD partitioner inserts the all-reduces of the
