@@ -397,6 +397,7 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
     from pgjax.runs import (
         InterruptFlag,
         RunFolder,
+        check_run_dir,
         discard_replaced,
         finished_summary,
         load_checkpoint,
@@ -420,18 +421,13 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
             raise ValueError(f"the checkpoint of {str(path)!r} is of a run of "
                              f"{meta.get('num_iterations')} iterations, not {iterations}")
         chunk = int(meta["chunk"])
-        one = program.trainer if isinstance(program, BatchedTrainer) else program
-        carry = place_carry(one.layout, carry, batched)
+        carry = place_carry(program.layout, carry, batched)
         point = Resume(carry, step, metrics, chunk, float(meta.get("elapsed_s", 0.0)))
         last = path / "checkpoints" / str(step)
     else:
         assert out is not None
         if multiprocess():  # every process refuses a taken folder alike, before any writes
-            from pgjax.runs import holds_run
-
-            if holds_run(Path(out)) and not overwrite:
-                raise ValueError(f"out={str(out)!r} already holds a run; choose another "
-                                 "folder, resume it or pass overwrite=True")
+            check_run_dir(out, overwrite)
             barrier("pgjax train folder checked")
         if is_primary():  # the other processes compute with it and write nothing
             path, _ = prepare_run_dir(out, overwrite)

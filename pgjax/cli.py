@@ -29,11 +29,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from pgjax.api import DEFAULT_ALGO, DEFAULT_ENV, RUN_KEYS
+
 if TYPE_CHECKING:
     from pgjax.envs.spaces import Box, Discrete
 
-DEFAULT_ENV = "CartPole-v1"
-DEFAULT_ALGO = "ppo"
 PLUGIN_GROUP = "pgjax.envs"
 
 
@@ -140,9 +140,6 @@ def enable_compile_cache() -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
-
-
-from pgjax.api import RUN_KEYS  # noqa: E402  (the keys of pgjax.train besides settings)
 
 
 @dataclass
@@ -320,7 +317,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pgjax import distributed
     from pgjax.api import run_config
     from pgjax.callbacks import ProgressBar
-    from pgjax.runs import TrainingInterrupted, prepare_run_dir
+    from pgjax.runs import TrainingInterrupted, check_run_dir, prepare_run_dir
     from pgjax.trainer import NonFiniteError
     from pgjax.writers import plot_training_run, unique_run_dir, write_json
 
@@ -393,12 +390,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
                         trainer.settings)
     if request is not None and args.out and not args.resume:
-        from pgjax.runs import holds_run
-
         # every process refuses a taken folder alike, before process 0 writes anything
-        if holds_run(Path(args.out)) and not args.overwrite:
-            raise ValueError(f"--out {args.out!r} already holds a run; choose another folder, "
-                             "resume it (--resume) or pass --overwrite")
+        check_run_dir(args.out, args.overwrite)
         distributed.barrier("pgjax cli folder checked")
     if args.resume:
         out = Path(args.resume)

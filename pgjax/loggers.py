@@ -42,7 +42,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from pgjax.writers import BANDS, FILLS, PlotData, fill_gaps, json_safe, plot_curves
+from pgjax.writers import BANDS, FILLS, PlotData, fill_gaps, json_safe, plot_curves, read_jsonl
 
 X_AXES = ("env_steps", "time")
 WANDB_MIN_VERSION = (0, 19, 10)  # the first wandb with reinit="create_new" (runs side by side)
@@ -417,28 +417,6 @@ class _RunFolder(NamedTuple):
     metrics: tuple[str, ...]
 
 
-def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The objects of a JSONL file; a broken last line (a killed writer) is left out."""
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError as exc:
-        raise ValueError(f"cannot read {str(path)!r}: {exc}") from exc
-    out = []
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            obj = json.loads(line)
-        except ValueError as exc:
-            if n == len(lines):
-                break
-            raise ValueError(f"{str(path)!r} line {n} is not JSON: {exc}") from exc
-        if not isinstance(obj, dict):
-            raise ValueError(f"{str(path)!r} line {n} is not a JSON object")
-        out.append(obj)
-    return out
-
-
 def _read_run(run_dir: str | Path) -> _RunFolder:
     path = Path(run_dir)
     missing = [name for name in ("config.json", "metrics.jsonl") if not (path / name).is_file()]
@@ -454,7 +432,7 @@ def _read_run(run_dir: str | Path) -> _RunFolder:
         raise ValueError(f"{str(path / 'config.json')!r} must hold a JSON object")
     runs: dict[int, dict[int, dict[str, Any]]] = {}
     names: dict[str, None] = {}
-    for row in _read_jsonl(path / "metrics.jsonl"):
+    for row in read_jsonl(path / "metrics.jsonl"):
         run, it = row.get("run", 0), row.get("iteration")
         if not isinstance(run, int) or not isinstance(it, int):
             raise ValueError(f"{str(path / 'metrics.jsonl')!r} has a row without an integer "
@@ -472,7 +450,7 @@ def _elapsed(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"{str(path)!r} has no progress.jsonl, so no wall times; plot it "
                          "with x='env_steps'")
     knots: dict[float, float] = {0.0: 0.0}
-    for row in _read_jsonl(file):
+    for row in read_jsonl(file):
         it, t = _scalar(row.get("iteration")), _scalar(row.get("elapsed_s"))
         if it is not None and t is not None:
             knots[it] = t  # a repeated iteration (a resume): the last wins

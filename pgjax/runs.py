@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import json
 import os
 import shutil
 import signal
@@ -50,7 +49,16 @@ from pgjax.trainer import (
     Trainer,
     TrainOutput,
 )
-from pgjax.writers import json_safe, metrics_rows, write_csv, write_json, write_jsonl
+from pgjax.writers import (
+    csv_text,
+    json_safe,
+    jsonl_text,
+    metrics_rows,
+    read_jsonl,
+    write_csv,
+    write_json,
+    write_jsonl,
+)
 
 CHECKPOINT_FORMAT = 1
 RUN_FILES = ("config.json", "metrics.jsonl", "metrics.csv", "progress.jsonl", "summary.json",
@@ -90,6 +98,23 @@ def holds_run(path: Path) -> bool:
 REPLACED = ".replaced"  # in a new run folder: where the run it replaced was moved
 
 
+def check_run_dir(path: str | Path, overwrite: bool = False) -> None:
+    """Refuse a folder that a new run cannot take: a file, or a folder that holds a run
+    unless ``overwrite``; nothing is written (every process of a several-process run asks
+    this before process 0 prepares the folder).
+
+    Raises:
+        ValueError: naming the folder and what to do instead.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out={str(path)!r} is a file, not a folder")
+    if holds_run(path) and not overwrite:
+        raise ValueError(f"out={str(path)!r} already holds a run; choose another folder, "
+                         "resume it (resume=... / --resume) or pass overwrite=True "
+                         "(--overwrite)")
+
+
 def prepare_run_dir(path: str | Path, overwrite: bool = False) -> tuple[Path, Path | None]:
     """Make ``path`` ready for a new run, before anything is written.
 
@@ -106,14 +131,9 @@ def prepare_run_dir(path: str | Path, overwrite: bool = False) -> tuple[Path, Pa
         ValueError: ``path`` holds a run and ``overwrite`` is false, or is a file.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"out={str(path)!r} is a file, not a folder")
+    check_run_dir(path, overwrite)
     moved = None
     if holds_run(path):
-        if not overwrite:
-            raise ValueError(f"out={str(path)!r} already holds a run; choose another folder, "
-                             "resume it (resume=... / --resume) or pass overwrite=True "
-                             "(--overwrite)")
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         moved = path.with_name(f"{path.name}.replaced-{stamp}")
         try:
@@ -157,34 +177,6 @@ def append_text(path: Path, text: str) -> None:
         if isinstance(exc, OSError):
             raise OSError(f"could not write {str(path)!r}: {exc}") from exc
         raise
-
-
-def _jsonl(rows: Sequence[Mapping[str, Any]]) -> str:
-    return "".join(json.dumps(json_safe(r), allow_nan=False) + "\n" for r in rows)
-
-
-def _csv(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> str:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(keys))
-    for row in rows:
-        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in keys})
-    return buf.getvalue()
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The rows of a JSONL file (a last line cut off by a crash is left out)."""
-    rows: list[dict[str, Any]] = []
-    if not path.exists():
-        return rows
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return rows
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -449,7 +441,8 @@ class RunFolder(DriveHooks):
             self.csv_keys = list(rows[0])
         elif csv_path.exists():
             csv_path.unlink()
-        progress = [r for r in read_jsonl(self.path / "progress.jsonl")
+        progress_file = self.path / "progress.jsonl"
+        progress = [r for r in (read_jsonl(progress_file) if progress_file.exists() else [])
                     if int(r.get("iteration", 0)) <= resume.done]
         write_jsonl(self.path / "progress.jsonl", progress)
 
@@ -460,16 +453,15 @@ class RunFolder(DriveHooks):
         if not self.primary:
             return
         if rows:
-            append_text(self.path / "metrics.jsonl", _jsonl(rows))
+            append_text(self.path / "metrics.jsonl", jsonl_text(rows))
             csv_path = self.path / "metrics.csv"
             if self.csv_keys is None or not csv_path.exists():
                 self.csv_keys = list(rows[0])
-                header = _csv([{k: k for k in self.csv_keys}], self.csv_keys)
-                append_text(csv_path, header + _csv(rows, self.csv_keys))
+                append_text(csv_path, csv_text(rows, self.csv_keys, header=True))
             else:
-                append_text(csv_path, _csv(rows, self.csv_keys))
+                append_text(csv_path, csv_text(rows, self.csv_keys, header=False))
         if progress is not None:
-            append_text(self.path / "progress.jsonl", _jsonl([progress]))
+            append_text(self.path / "progress.jsonl", jsonl_text([progress]))
         for logger in self.loggers:
             logger.log(rows)
 

@@ -470,7 +470,8 @@ class BatchedTrainer:
         self.num_iterations = trainer.num_iterations
         self.steps_per_iteration = trainer.steps_per_iteration
         self.time_axis = 0 if self.num_runs == 1 else 1
-        layout = trainer.layout
+        self.layout = layout = trainer.layout
+        self.population = trainer.population
         # The runs axis of the mesh, when there is one: vmap's batch dimension is split
         # over it, so each device runs its own runs.
         self._spmd = RUNS if layout is not None and layout.runs > 1 else None
@@ -752,8 +753,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
         carry_in = compiled.input_shardings[0][0]
         sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
-        one = program.trainer if isinstance(program, BatchedTrainer) else program
-        nan_only = one.population is not None
+        nan_only = program.population is not None
         finite_fn = jax.jit(lambda c: _finite_per_run(program, c, nan_only))
     compile_s = time.perf_counter() - t0
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]

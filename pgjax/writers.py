@@ -206,8 +206,57 @@ def write_jsonl(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
         ValueError: naming the file, when a row cannot be written.
     """
     with _atomic_open(path) as f:
-        for row in rows:
-            f.write(json.dumps(json_safe(row), allow_nan=False) + "\n")
+        f.write(jsonl_text(rows))
+
+
+def jsonl_text(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The JSONL lines of ``rows`` (through ``json_safe``), as ``write_jsonl`` writes them
+    and a run folder appends them."""
+    return "".join(json.dumps(json_safe(row), allow_nan=False) + "\n" for row in rows)
+
+
+def csv_text(rows: Sequence[Mapping[str, Any]], keys: Sequence[str], header: bool) -> str:
+    """The CSV lines of ``rows`` over the columns ``keys`` (empty cells for missing values
+    and None), with the header line first when ``header``: as ``write_csv`` writes them and
+    a run folder appends them."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(keys))
+    if header:
+        writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in keys})
+    return buf.getvalue()
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The objects of a JSONL file; a broken last line (a killed writer) is left out.
+
+    Raises:
+        ValueError: the file cannot be read, or a line before the last is not a JSON
+            object.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise ValueError(f"cannot read {str(path)!r}: {exc}") from exc
+    out = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except ValueError as exc:
+            if n == len(lines):
+                break
+            raise ValueError(f"{str(path)!r} line {n} is not JSON: {exc}") from exc
+        if not isinstance(obj, dict):
+            raise ValueError(f"{str(path)!r} line {n} is not a JSON object")
+        out.append(obj)
+    return out
 
 
 def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
@@ -221,8 +270,6 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
         OSError: naming the file, when it cannot be written.
         ValueError: naming the file, when a row cannot be written.
     """
-    import csv
-
     with _atomic_open(path, newline="") as f:  # inside: a bad row names the file too
         keys: list[str] = []
         seen: set[str] = set()
@@ -231,10 +278,7 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
                 if k not in seen:
                     seen.add(k)
                     keys.append(k)
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in keys})
+        f.write(csv_text(rows, keys, header=True))
 
 
 # --------------------------------------------------------------------------- run folders
