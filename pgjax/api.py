@@ -45,6 +45,7 @@ from pgjax.trainer import (
     Trainer,
     TrainOutput,
     drive,
+    resolved_run_batch,
     run_shape,
     sweep_grid,
 )
@@ -268,7 +269,8 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
           resume: str | Path | None = None, checkpoint_every: int | None = None,
           keep_checkpoints: int = 3, loggers: Sequence[MetricLogger] = (),
           stop_on_nonfinite: bool = True, devices: int | str | None = None,
-          env_devices: int = 1, **settings: Any) -> Result:
+          env_devices: int = 1, run_batch: int | str | None = None,
+          **settings: Any) -> Result:
     """Train ``algo`` on ``env``: validate, compile once, run, evaluate.
 
     Args:
@@ -276,7 +278,8 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             ``"CartPole-v1"``).
         algo: a registered algorithm name or an ``AlgoSpec`` (default ``"ppo"``).
         seed: the first seed (default 0); run ``i`` uses ``jax.random.key(seed + i)``.
-        num_seeds: seeds run at once under ``vmap`` (per configuration; default 1).
+        num_seeds: seeds run in one compiled call (per configuration; default 1), see
+            ``run_batch``.
         sweep: ``{hyperparameter: [values]}``: a grid of numeric hyperparameters, every
             configuration with ``num_seeds`` seeds, all in one compiled call.
         callback: called with ``Progress`` before compiling and between compiled chunks
@@ -300,10 +303,18 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             or infinite.
         devices: run over this many devices (``"all"``: every device; default one), a
             mesh of ``runs x envs`` (see ``pgjax.sharding``): the runs (seeds x
-            configurations) split over ``devices / env_devices``, results those of one
-            device up to the order of XLA's reductions (see ``pgjax.sharding``).
+            configurations) split over ``devices / env_devices``, results bitwise those
+            of one device for the same ``run_batch`` (see ``pgjax.sharding``).
         env_devices: devices that share one run's environments (gradients and normaliser
             statistics reduced across them; equal to one device up to reduction order).
+        run_batch: how many runs a device computes side by side (vmapped); its runs go
+            ``run_batch`` at a time. A positive integer dividing the runs of a device,
+            ``"all"``, or ``None``: the runs of one device when they are split over all of
+            the machine's devices (all of them on a machine of one device;
+            ``pgjax.trainer.run_batch_size``). For a given ``run_batch`` the results do
+            not depend on the number of devices of the runs axis, to the bit; with 1, every
+            run of a sweep is bitwise the same run made alone. Recorded (resolved) in the
+            run's ``config``.
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos
             NAME``); ``total_steps`` is the budget of environment steps.
 
@@ -321,13 +332,14 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             raise ValueError(f"out={str(out)!r} and resume={str(resume)!r} differ: a resumed "
                              "run writes into its own folder")
         recorded = resume_settings(resume, env, algo, seed, num_seeds, sweep, env_options,
-                                   settings)
+                                   {**settings, "run_batch": run_batch})
         # the objects given (an (env, params) pair, an AlgoSpec) are kept once their names
         # match the run's; otherwise the run's names are made again
         env = recorded["env"] if env is None else env
         algo = recorded["algo"] if algo is None else algo
         seed, num_seeds = recorded["seed"], recorded["num_seeds"]
         sweep, env_options = recorded["sweep"], recorded["env_options"]
+        run_batch = recorded.get("run_batch")
         settings = {k: v for k, v in recorded.items() if k not in RUN_KEYS}
     env = DEFAULT_ENV if env is None else env
     algo = DEFAULT_ALGO if algo is None else algo
@@ -358,14 +370,16 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
     batched = num_runs > 1 or bool(sweep_values)
     if batched:
         program: Trainer | BatchedTrainer = BatchedTrainer(
-            trainer, num_runs, 0 if sweep_values else None)
+            trainer, num_runs, 0 if sweep_values else None, run_batch)
         key: PRNGKey = run_keys(seed, num_seeds, len(combos))
     else:
+        resolved_run_batch(run_batch, 1, layout)  # checked alike; one run is unbatched
         program, key = trainer, jax.random.key(int(seed))
     if layout is not None:
         key, hparams = place_inputs(layout, key, hparams, batched, bool(sweep_values))
     config = run_config(built.env_name or built.trainer.env.name, built.algo_name, seed,
-                        num_seeds, sweep_values, built.env_options, built.settings)
+                        num_seeds, sweep_values, built.env_options, built.settings,
+                        getattr(program, "run_batch", 1))
     if out is None and resume is None:
         result_out, timing = drive(program, key, hparams, callback, num_chunks,
                                    stop_on_nonfinite=stop_on_nonfinite)
@@ -471,7 +485,7 @@ def save_run_policies(path: Path, result: Result) -> None:
                                             "hparams": result.combos[run // seeds]})
 
 
-RUN_KEYS = ("env", "algo", "seed", "num_seeds", "sweep", "env_options")
+RUN_KEYS = ("env", "algo", "seed", "num_seeds", "sweep", "env_options", "run_batch")
 
 
 def read_run_config(path: str | Path) -> dict[str, Any]:
@@ -540,11 +554,13 @@ def resume_settings(path: str | Path, env: Any, algo: Any, seed: int | None,
 
 def run_config(env: str, algo: str, seed: int, num_seeds: int,
                sweep: Mapping[str, list[float]] | None, env_options: Mapping[str, Any] | None,
-               settings: Mapping[str, Any]) -> dict[str, Any]:
-    """The keyword arguments of ``pgjax.train`` that reproduce a run (``Result.config``)."""
+               settings: Mapping[str, Any], run_batch: int = 1) -> dict[str, Any]:
+    """The keyword arguments of ``pgjax.train`` that reproduce a run (``Result.config``);
+    ``run_batch`` as resolved (``BatchedTrainer.run_batch``)."""
     return {"env": env, "algo": algo, "seed": int(seed), "num_seeds": int(num_seeds),
             "sweep": dict(sweep) if sweep else None,
-            "env_options": dict(env_options) if env_options else None, **settings}
+            "env_options": dict(env_options) if env_options else None,
+            "run_batch": int(run_batch), **settings}
 
 
 __all__ = ["Result", "make_trainer", "read_run_config", "run_config", "run_keys", "train"]

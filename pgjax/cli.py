@@ -153,11 +153,13 @@ class RunFile:
     sweep: dict[str, list[float]] = field(default_factory=dict)
     env_options: dict[str, Any] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
+    run_batch: int | str | None = None
 
 
 def load_config_file(path: str) -> RunFile:
     """Read a TOML (``.toml``) or JSON file of run settings: the keys of ``pgjax.train``
-    (``env``, ``algo``, ``seed``, ``num_seeds``, ``sweep``, ``env_options``) and the
+    (``env``, ``algo``, ``seed``, ``num_seeds``, ``sweep``, ``env_options``,
+    ``run_batch``) and the
     algorithm's settings at the top level, as a run's ``config.json`` has them.
 
     Raises:
@@ -206,6 +208,12 @@ def load_config_file(path: str) -> RunFile:
         raise ValueError(f"--config {path!r}: env_options={env_options!r} is not allowed: a "
                          "table of environment options")
     out.env_options = dict(env_options)
+    run_batch = data.get("run_batch")
+    if run_batch is not None and run_batch != "all" and (
+            isinstance(run_batch, bool) or not isinstance(run_batch, int) or run_batch < 1):
+        raise ValueError(f"--config {path!r}: run_batch={run_batch!r} is not allowed: a "
+                         "positive integer or 'all'")
+    out.run_batch = run_batch
     out.settings = {k: v for k, v in data.items() if k not in RUN_KEYS}
     return out
 
@@ -281,6 +289,17 @@ def _devices_arg(text: str | None) -> int | str | None:
                          ) from None
 
 
+def _run_batch_arg(text: str) -> int | str:
+    """``--run-batch``: ``all`` or a positive integer (checked against the runs later)."""
+    if text == "all":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"--run-batch={text!r} is not allowed: a positive integer or "
+                         "'all'") from None
+
+
 def make_loggers(args: argparse.Namespace, out: Path, config: dict[str, Any], num_runs: int
                  ) -> list[Any]:
     """``--tensorboard`` (event files in ``out/tensorboard/run-<i>``) and ``--wandb``
@@ -303,7 +322,8 @@ def _resume_args(args: argparse.Namespace) -> dict[str, Any]:
 
     changes = [flag for flag, value in (("--config", args.config), ("--set", args.set),
                                         ("--sweep", args.sweep), ("--env-set", args.env_set),
-                                        ("--steps", args.steps), ("--out", args.out))
+                                        ("--steps", args.steps), ("--out", args.out),
+                                        ("--run-batch", args.run_batch))
                if value]
     if changes:
         raise ValueError(f"--resume {args.resume!r} continues a run with its own settings; "
@@ -345,7 +365,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         file = RunFile(recorded["env"], recorded["algo"], recorded["seed"],
                        recorded["num_seeds"], recorded.get("sweep") or {},
                        recorded.get("env_options") or {},
-                       {k: v for k, v in recorded.items() if k not in RUN_KEYS})
+                       {k: v for k, v in recorded.items() if k not in RUN_KEYS},
+                       recorded.get("run_batch"))
         args.env, args.algo, args.seed, args.seeds = None, None, None, None
     else:
         file = load_config_file(args.config) if args.config else RunFile()
@@ -383,12 +404,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         _, combos = sweep_grid(hparams, sweeps, args.seeds)
     from pgjax.sharding import device_layout
+    from pgjax.trainer import resolved_run_batch
 
     devices = _devices_arg(args.devices)
-    device_layout(devices, args.env_devices, num_runs=num_runs,  # refused before writing
-                  num_envs=None if trainer.population is not None else trainer.num_envs)
+    layout = device_layout(  # refused before writing
+        devices, args.env_devices, num_runs=num_runs,
+        num_envs=None if trainer.population is not None else trainer.num_envs)
+    run_batch = file.run_batch if args.run_batch is None else _run_batch_arg(args.run_batch)
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
-                        trainer.settings)
+                        trainer.settings, resolved_run_batch(run_batch, num_runs, layout))
     if request is not None and args.out and not args.resume:
         # every process refuses a taken folder alike, before process 0 writes anything
         check_run_dir(args.out, args.overwrite)
@@ -429,7 +453,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             overwrite=True, resume=out if args.resume else None,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
             loggers=loggers, devices=devices, env_devices=args.env_devices,
-            **settings)
+            run_batch=config["run_batch"] if num_runs > 1 else None, **settings)
     except TrainingInterrupted as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 130
@@ -725,6 +749,11 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     train.add_argument("--env-devices", type=int, default=1, dest="env_devices", metavar="M",
                        help="devices that share one run's environments (default 1: the "
                             "devices split the runs)")
+    train.add_argument("--run-batch", default=None, dest="run_batch", metavar="K|all",
+                       help="runs one device computes side by side (vmapped); its runs go K "
+                            "at a time (default: a device's runs when split over all of "
+                            "the machine's devices, so every device count agrees to the "
+                            "bit; 1: each run bitwise as if trained alone)")
     train.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                        help="join several processes with jax.distributed (also "
                             "PGJAX_COORDINATOR); process 0 writes the run folder")

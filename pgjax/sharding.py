@@ -1,10 +1,13 @@
 """The same trainer over several devices: a ``jax.sharding.Mesh`` with two axes.
 
 ``runs``: the seeds and configurations of ``pgjax.train(num_seeds=..., sweep=...)``, which
-are independent, split across devices (``BatchedTrainer`` vmaps with
-``spmd_axis_name="runs"``); results equal the unsharded runs up to the order of XLA's
-reductions, which on a CPU can depend on how many runs a device batches (bitwise in
-tests/test_devices.py's configuration, 1e-8 after one update in others).
+are independent, split across devices. Each device computes its own runs (``shard_map``),
+``run_batch`` at a time (``BatchedTrainer``): the program of a device is the one a single
+device runs on each group, so for a given ``run_batch`` the results are bitwise those of
+one device, whatever the number of devices. (A vmap over all of a device's runs would not
+be: XLA's CPU code for a reduction depends on how many rows it reduces.) With an ``envs``
+axis of several devices as well, a device's runs are vmapped together
+(``vmap(spmd_axis_name="runs")``).
 
 ``envs``: one run's batch of environments split across devices; the learner's update
 averages over the whole batch, so XLA's SPMD partitioner inserts the all-reduces of the

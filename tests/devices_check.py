@@ -23,6 +23,10 @@ import pgjax  # noqa: E402
 from pgjax.runs import TrainingInterrupted  # noqa: E402
 
 SMALL = dict(num_envs=4, num_steps=32, total_steps=8 * 4 * 32, eval_episodes=3)
+# Where a vmap over all of a device's runs differed in the last bits between 4 runs on one
+# device and 2 on each of 2 (XLA's CPU reductions depend on the number of rows): 1.5e-8 in
+# the parameters after one update before runs were computed run_batch at a time.
+WIDE = dict(num_envs=16, num_steps=128, total_steps=2 * 16 * 128, eval_episodes=2)
 
 
 def leaves_equal(a: object, b: object) -> bool:
@@ -68,10 +72,35 @@ def main() -> None:
     b = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=4, **SMALL)
     res["sweep_state_equal"] = leaves_equal(a.state, b.state)
     res["sweep_metrics_differ"] = metrics_equal(a, b)
-    # one run per device: XLA compiles a batch of one otherwise than a batch of several
+    # one run per device, and the wide configuration on 1, 2 and 4 devices
     c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
     d = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, **SMALL)
-    res["one_per_device_param_gap"] = max_param_gap(c, d)
+    res["one_per_device_equal"] = leaves_equal(c.state, d.state) and not metrics_equal(c, d)
+    wide = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=n, **WIDE)
+            for n in (None, 2, 4)}
+    res["wide_equal"] = [leaves_equal(wide[None].state, wide[n].state)
+                         and not metrics_equal(wide[None], wide[n]) for n in (2, 4)]
+    res["run_batch_recorded"] = wide[None].config["run_batch"]
+    # one run at a time: every run of a sweep is the run made alone, on 1 and 4 devices
+    ones = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=n, run_batch=1, **WIDE)
+            for n in (None, 4)}
+    res["wide_alone_equal"] = leaves_equal(ones[None].state, ones[4].state) and not \
+        metrics_equal(ones[None], ones[4])
+    alone = pgjax.train("CartPole-v1", "ppo", seed=3, **WIDE)
+    res["alone_equal"] = leaves_equal(jax.tree.map(lambda x: x[3], ones[4].state),
+                                      alone.state) and all(
+        np.array_equal(ones[4].metrics[k][3], alone.metrics[k], equal_nan=True)
+        for k in alone.metrics)
+    # four runs side by side: groups of 4 on one device = 4 per device on 2
+    quad1 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch=4, **WIDE)
+    quad2 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", devices=2,
+                        **WIDE)
+    res["quads_equal"] = leaves_equal(quad1.state, quad2.state) and not metrics_equal(
+        quad1, quad2)
+    res["quads_recorded"] = [quad1.config["run_batch"], quad2.config["run_batch"]]
+    # a 2 x 2 mesh: runs over 2 devices, each run's environments over 2
+    mesh = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, env_devices=2, **SMALL)
+    res["mesh_param_gap"] = max_param_gap(c, mesh)
     # envs axis: one run's 4 environments over 2 devices
     base = pgjax.train("CartPole-v1", "ppo", **SMALL)
     split = pgjax.train("CartPole-v1", "ppo", devices=2, env_devices=2, **SMALL)
@@ -113,6 +142,8 @@ def main() -> None:
                                                    devices=4, **SMALL))
     res["err_divide"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=4,
                                                      env_devices=3, **SMALL))
+    res["err_run_batch"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", num_seeds=8,
+                                                        devices=2, run_batch=3, **SMALL))
     out.write_text(json.dumps(res))
 
 

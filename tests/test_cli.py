@@ -121,6 +121,10 @@ def test_train_writes_metrics_config_and_curve(tmp_path: Path,
         (["--set", "clip_eps=0"], "clip_eps=0.0 is not allowed"),
         (["--env-set", "gravity=high"], "gravity"),
         (["--import", "no_such_module_xyz"], "--import 'no_such_module_xyz' failed"),
+        (["--seeds", "2", "--run-batch", "3"],
+         "run_batch=3 is not allowed: it must divide the 2 run(s) of each device"),
+        (["--run-batch", "many"], "--run-batch='many' is not allowed: a positive integer or "
+                                  "'all'"),
     ],
 )
 def test_bad_input_fails_before_training(argv: list[str], message: str, tmp_path: Path,
@@ -271,6 +275,13 @@ def test_a_toml_config_with_flags_overriding_it(tmp_path: Path) -> None:
     assert config["algo"] == "ars_v1" and config["policy"] == "mlp"
     assert config["hidden_sizes"] == [8] and config["num_generations"] == 2  # flag wins
     assert config["seed"] == 5 and config["sweep"] == {"noise_std": [0.01, 0.1]}
+    assert config["run_batch"] == 2  # the default on one device: both runs at once
+    # run_batch from the file: one run at a time, recorded as given
+    text = cfg.read_text().replace("eval_episodes = 2\n", "eval_episodes = 2\nrun_batch = 1\n")
+    cfg.write_text(text)
+    assert main(["train", "--config", str(cfg), "--set", "num_generations=2", "--out",
+                 str(tmp_path / "ones"), "--quiet"]) == 0
+    assert _strict_json(tmp_path / "ones" / "config.json")["run_batch"] == 1
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -281,6 +292,8 @@ def test_a_toml_config_with_flags_overriding_it(tmp_path: Path) -> None:
     ('algo = "ppo"\nsweep = {learning_rate = "a"}\n', "sweep={'learning_rate': 'a'} is not "
                                                       "allowed"),
     ("this is not toml", "cannot be read"),
+    ('algo = "ppo"\nrun_batch = 0\n', "run_batch=0 is not allowed: a positive integer or "
+                                      "'all'"),
 ])
 def test_a_bad_config_file_is_refused_before_anything_is_written(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str) -> None:

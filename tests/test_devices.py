@@ -38,9 +38,29 @@ def test_runs_axis_over_4_devices_is_bitwise_the_unsharded_8_seeds(results: dict
     assert results["runs_state_equal"] and results["runs_eval_equal"]
     assert results["runs_metrics_differ"] == []
     assert results["sweep_state_equal"] and results["sweep_metrics_differ"] == []
-    # with one run per device the per-device program is a batch of one, which XLA compiles
-    # otherwise: equal up to float32 rounding (measured 6e-8 after 8 iterations)
-    assert results["one_per_device_param_gap"] < 1e-5
+    assert results["one_per_device_equal"]
+    # 16 envs x 128 steps, where a vmap over all of a device's runs differed by 1.5e-8:
+    # 8 seeds on 2 and on 4 devices are bitwise the 8 on one (by default), and so are
+    # 8 seeds one at a time
+    assert results["wide_equal"] == [True, True]
+    assert results["wide_alone_equal"]
+
+
+def test_each_run_of_a_sweep_is_bitwise_the_run_alone(results: dict[str, Any]) -> None:
+    assert results["alone_equal"]  # run_batch=1
+    # the default on a machine of 4 devices: 8 runs in groups of 2, recorded in the config
+    assert results["run_batch_recorded"] == 2
+
+
+def test_runs_side_by_side_match_across_device_counts(results: dict[str, Any]) -> None:
+    # run_batch=4 on one device is the same program as 4 runs on each of 2 devices
+    assert results["quads_equal"]
+    assert results["quads_recorded"] == [4, 4]
+
+
+def test_a_runs_by_envs_mesh_agrees_with_one_device(results: dict[str, Any]) -> None:
+    # 2 x 2: the envs axis is only equal up to reduction order (as below)
+    assert results["mesh_param_gap"] < 1e-4
 
 
 def test_envs_axis_over_2_devices_agrees_with_one_device(results: dict[str, Any]) -> None:
@@ -65,3 +85,23 @@ def test_bad_device_requests_are_refused_before_compiling(results: dict[str, Any
     assert "runs axis has 4 devices" in results["err_runs"] and "3 run(s)" in \
         results["err_runs"]
     assert "env_devices=3 does not divide devices=4" in results["err_divide"]
+    assert "run_batch=3 is not allowed: it must divide the 4 run(s) of each device" in \
+        results["err_run_batch"]
+
+
+def test_run_batch_defaults_to_the_groups_of_the_machines_finest_split() -> None:
+    from pgjax.trainer import run_batch_size
+
+    # the runs of a device when they are split over every device of the machine
+    assert run_batch_size(None, 8, 1, 1) == 8  # one device: all runs side by side
+    assert run_batch_size(None, 8, 1, 4) == 2  # 4 devices: the same groups on 1, 2 and 4
+    assert run_batch_size(None, 8, 2, 4) == 2 and run_batch_size(None, 8, 4, 4) == 2
+    assert run_batch_size(None, 6, 1, 4) == 3  # 6 runs fit 1 or 2 of the 4 devices
+    assert run_batch_size(None, 6, 3, 4) == 1  # 3 of 4 devices: 2 runs each
+    assert run_batch_size("all", 8, 2) == 4 and run_batch_size(4, 8, 2) == 4
+    for bad, message in ((0, "run_batch=0 is not allowed: a positive integer"),
+                         (True, "run_batch=True is not allowed"),
+                         ("some", "run_batch='some' is not allowed"),
+                         (3, "run_batch=3 is not allowed: it must divide the 4 run(s)")):
+        with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            run_batch_size(bad, 8, 2)
