@@ -79,8 +79,11 @@ def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
                            on_chunk, num_chunks=50)
         timing, eval_returns = timed._asdict(), out.eval_returns
     else:
+        # the seeds vmapped together (run_batch="all", the default on a machine of one
+        # device; said here so that the row measures that under forced devices too)
         result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], num_seeds=num_seeds or 1,
-                             callback=on_chunk, num_chunks=50, **pgjax_settings(cfg))
+                             callback=on_chunk, num_chunks=50,
+                             run_batch="all" if num_seeds else None, **pgjax_settings(cfg))
         timing, eval_returns = result.timing, result.eval_returns
     returns = np.asarray(eval_returns).reshape(num_seeds or 1, -1).mean(axis=1)
     hit = [t for t, _, r in points if r >= 475]
