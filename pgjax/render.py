@@ -653,6 +653,58 @@ def _write_gif(path: Path, frames: Sequence[Any], frame_ms: int) -> None:
 # --------------------------------------------------------------------------- entry point
 
 
+def can_draw(env: Environment) -> bool:
+    """Whether pgjax can draw ``env.unwrapped``'s states (``StateDrawer``)."""
+    base = env.unwrapped
+    return isinstance(base, BraxEnv) or _drawer_factory(base) is not None
+
+
+class StateDrawer:
+    """Pictures of an environment's own states (``env.unwrapped``'s), as the GIFs have them.
+
+    Args:
+        env: the environment (its ``unwrapped`` one is drawn).
+        params: its parameters (the drawing reads sizes from them).
+        width, height: pixels.
+        renderer: for brax, one of ``RENDERERS``; others are drawn with matplotlib.
+
+    Attributes:
+        renderer: what draws: ``"mujoco"``, ``"geometry"`` or ``"matplotlib"``.
+
+    Raises:
+        ValueError: for an environment pgjax cannot draw, or ``renderer="mujoco"`` without
+            OpenGL.
+    """
+
+    def __init__(self, env: Environment, params: Any, width: int, height: int,
+                 renderer: str = "auto"):
+        self.base = env.unwrapped
+        self.width, self.height = int(width), int(height)
+        self._draw: Drawer | None = None
+        if isinstance(self.base, BraxEnv):
+            self.renderer = _brax_renderer(self.base, renderer)
+        else:
+            factory = _drawer_factory(self.base)
+            if factory is None:
+                raise ValueError(f"{env.name}: pgjax cannot draw this environment; it draws "
+                                 f"{_supported_text()}")
+            self.renderer = "matplotlib"
+            self._draw = factory(self.base, params)
+
+    def frames(self, states: Sequence[Any]) -> list[np.ndarray]:
+        """``[height, width, 3]`` uint8 pictures of unwrapped ``states`` (host values)."""
+        if self._draw is None:
+            assert isinstance(self.base, BraxEnv)
+            return _brax_frames(self.base, states, self.width, self.height, self.renderer)
+        return _draw_frames(self._draw, states, self.width, self.height)
+
+
+def checked_action(space: Discrete | Box, action: Any) -> np.ndarray:
+    """One action of ``space`` from a policy, checked and cast (``ValueError`` for a batch
+    or an action outside the space); the host-side steps of pgjax's adapters use it."""
+    return _one_action(space, action)
+
+
 def render_episode(
     env: str | Environment | None,
     params: Any = None,
@@ -728,29 +780,19 @@ def render_episode(
         raise ValueError(f"renderer={renderer!r} is not allowed; allowed: {', '.join(RENDERERS)}")
     env_obj, env_params = _resolve(env, params, policy, env_options)
     base = env_obj.unwrapped
-    factory = _drawer_factory(base)
     html_out = None
     if isinstance(base, BraxEnv):
         html_out = out.with_suffix(".html")
         _check_free(html_out, overwrite)
-        renderer = _brax_renderer(base, renderer)
-    elif factory is None:
-        raise ValueError(f"{env_obj.name}: pgjax cannot draw this environment; it draws "
-                         f"{_supported_text()}")
+    drawer = StateDrawer(env_obj, env_params, width, height, renderer)
     act = _act_fn(policy, env_obj, bool(deterministic))
     time_limit = env_obj.max_episode_steps
     steps = (time_limit or DEFAULT_MAX_STEPS) if limit is None \
         else min(limit, time_limit or limit)
 
     episode = _run_episode(jax.random.key(int(seed)), base, env_params, act, steps)
-    html = None
-    if isinstance(base, BraxEnv):
-        frames = _brax_frames(base, episode.states, width, height, renderer)
-        html = _brax_html(base, episode.states)
-    else:
-        assert factory is not None  # refused above
-        renderer = "matplotlib"
-        frames = _draw_frames(factory(base, env_params), episode.states, width, height)
+    html = _brax_html(base, episode.states) if isinstance(base, BraxEnv) else None
+    frames = drawer.frames(episode.states)
     returns = np.concatenate([[0.0], np.cumsum(episode.rewards)])
     num_steps = len(episode.rewards)
     images = [_caption(frame, f"{env_obj.name}  step {t}/{num_steps}  return {ret:.2f}")
@@ -760,7 +802,8 @@ def render_episode(
         with _atomic_open(html_out) as f:
             f.write(html)
     return RenderResult(out, html_out, num_steps, len(images), float(returns[-1]),
-                        episode.terminated, renderer)
+                        episode.terminated, drawer.renderer)
 
 
-__all__ = ["DEFAULT_MAX_STEPS", "RENDERERS", "RenderResult", "render_episode"]
+__all__ = ["DEFAULT_MAX_STEPS", "RENDERERS", "RenderResult", "StateDrawer", "can_draw",
+           "checked_action", "render_episode"]

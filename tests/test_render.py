@@ -150,3 +150,23 @@ def test_cli_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(args) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert main([*args, "--overwrite"]) == 0
+
+
+def test_state_drawer_draws_one_state_and_refuses_what_it_cannot_draw() -> None:
+    import jax
+    import jax.numpy as jnp
+
+    from pgjax.render import StateDrawer, can_draw
+
+    env, params = pgjax.make("CartPole-v1")
+    drawer = StateDrawer(env, params, 64, 48)
+    state = env.unwrapped.reset(jax.random.key(0), params)[0]  # [x, x_dot, theta, theta_dot]
+    upright, tilted = drawer.frames([np.asarray(state),
+                                     np.asarray(state.at[2].add(jnp.float32(0.5)))])
+    assert upright.shape == (48, 64, 3) and upright.dtype == np.uint8
+    assert drawer.renderer == "matplotlib" and can_draw(env)
+    assert not np.array_equal(upright, tilted)  # the pole is drawn from the state
+    bandit, bandit_params = pgjax.make("Bandit-v0")
+    assert not can_draw(bandit)
+    with pytest.raises(ValueError, match="pgjax cannot draw this environment"):
+        StateDrawer(bandit, bandit_params, 64, 48)

@@ -52,7 +52,7 @@ from pgjax.envs.core import Environment, check_action, make_timestep
 from pgjax.envs.registry import make
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.wrappers import TimeLimit
-from pgjax.render import _brax_frames, _brax_renderer, _draw_frames, _drawer_factory, _one_action
+from pgjax.render import StateDrawer, can_draw, checked_action
 from pgjax.types import Array, PRNGKey, TimeStep
 
 if TYPE_CHECKING:
@@ -290,11 +290,6 @@ def _render_fps(env: Environment, params: Any) -> int:
     return max(1, round(1.0 / value)) if value > 0 else _DEFAULT_FPS
 
 
-def _can_draw(env: Environment) -> bool:
-    base = env.unwrapped
-    return isinstance(base, BraxEnv) or _drawer_factory(base) is not None
-
-
 def _unwrap_path(env: Environment, params: Any) -> list[bool] | None:
     """How to reach ``env.unwrapped``'s state from ``env``'s: for each wrapper, whether its
     state holds the inner one as ``.inner`` (``TimeLimit``, ``EpisodeStats``) or is the
@@ -337,33 +332,16 @@ class _Painter:
             raise ValueError(f"{env.name}: render_mode='rgb_array' needs the unwrapped "
                              "environment's state, which its wrappers' states do not show")
         self.path = path
-        self.base = env.unwrapped
-        self.width, self.height = size
-        self.brax_renderer = ""
-        self.draw = None
-        self.brax: BraxEnv | None = None
-        if isinstance(self.base, BraxEnv):
-            self.brax = self.base
-            self.brax_renderer = _brax_renderer(self.base, "auto")
-        else:
-            factory = _drawer_factory(self.base)
-            assert factory is not None  # checked by _can_draw
-            self.draw = factory(self.base, params)
+        self.drawer = StateDrawer(env, params, *size)
 
     def frame(self, state: Any) -> np.ndarray:
         """``[height, width, 3]`` uint8 picture of one (wrapped) state."""
         inner = jax.device_get(_unwrap_state(self.path, state))
-        if self.brax is not None:
-            frames = _brax_frames(self.brax, [inner], self.width, self.height,
-                                  self.brax_renderer)
-        else:
-            assert self.draw is not None
-            frames = _draw_frames(self.draw, [inner], self.width, self.height)
-        return np.asarray(frames[0], np.uint8)
+        return np.asarray(self.drawer.frames([inner])[0], np.uint8)
 
 
 def _check_render(env: Environment, render_mode: str | None, size: Any) -> tuple[int, int]:
-    modes = ["rgb_array"] if _can_draw(env) else []
+    modes = ["rgb_array"] if can_draw(env) else []
     if render_mode is not None and render_mode not in modes:
         can = "render_mode='rgb_array' or None" if modes else \
             "only render_mode=None: pgjax cannot draw this environment"
@@ -421,7 +399,7 @@ def _gym_env_class() -> type:
             self.observation_space = to_gymnasium_space(env.observation_space)
             self.action_space = to_gymnasium_space(env.action_space)
             self.render_mode = render_mode
-            self.metadata = {"render_modes": ["rgb_array"] if _can_draw(env) else [],
+            self.metadata = {"render_modes": ["rgb_array"] if can_draw(env) else [],
                              "render_fps": _render_fps(env, params)}
             self._ref = _Ref(env)
             self._size = render_size
@@ -448,7 +426,7 @@ def _gym_env_class() -> type:
         def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
             if self.state is None:
                 raise gymnasium.error.ResetNeeded("call reset() before step()")
-            act = _one_action(self.pgjax_env.action_space, action)
+            act = checked_action(self.pgjax_env.action_space, action)
             self._key, self.state, ts = _step_one(self._ref, self._key, self.state, act,
                                                   self._params)
             obs, reward, terminated, truncated, info = _numpy_tree(
@@ -541,7 +519,7 @@ def _gym_vector_class() -> type:
             self.action_space = batch_space(self.single_action_space, num_envs)
             self.render_mode = render_mode
             self.metadata = {"autoreset_mode": mode,
-                             "render_modes": ["rgb_array"] if _can_draw(env) else [],
+                             "render_modes": ["rgb_array"] if can_draw(env) else [],
                              "render_fps": _render_fps(env, params)}
             self._ref = _Ref(env)
             self._size = render_size
