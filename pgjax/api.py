@@ -36,6 +36,7 @@ from pgjax.algos import (
 from pgjax.envs.core import Environment
 from pgjax.envs.registry import make, registered_envs
 from pgjax.export import export_policy
+from pgjax.settings import check_count
 from pgjax.sharding import DeviceLayout, device_layout, place_carry
 from pgjax.trainer import (
     BatchedTrainer,
@@ -345,17 +346,12 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
     algo = DEFAULT_ALGO if algo is None else algo
     seed = 0 if seed is None else seed
     num_seeds = 1 if num_seeds is None else num_seeds
-    if isinstance(num_seeds, bool) or not isinstance(num_seeds, int | np.integer) \
-            or num_seeds < 1:
-        raise ValueError(f"num_seeds={num_seeds!r} is not allowed: a positive integer")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed={seed!r} is not allowed: a non-negative integer")
-    for name, value, least in (("keep_checkpoints", keep_checkpoints, 1),
-                               ("checkpoint_every", checkpoint_every, 1),
-                               ("num_chunks", num_chunks, 1)):
-        if value is not None and (isinstance(value, bool) or not isinstance(
-                value, int | np.integer) or value < least):
-            raise ValueError(f"{name}={value!r} is not allowed: an integer of at least {least}")
+    check_count("num_seeds", num_seeds)
+    check_count("seed", seed, 0)
+    for name, value in (("keep_checkpoints", keep_checkpoints),
+                        ("checkpoint_every", checkpoint_every), ("num_chunks", num_chunks)):
+        if value is not None:
+            check_count(name, value)
     sweep_values = {k: [float(v) for v in vals] for k, vals in dict(sweep or {}).items()}
     num_runs = math.prod(len(v) for v in sweep_values.values()) * int(num_seeds)
     built = build(env, algo, env_options, num_runs, **settings)

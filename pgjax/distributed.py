@@ -18,6 +18,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from pgjax.settings import check_count
+
 ENV_VARS = ("PGJAX_COORDINATOR", "PGJAX_NUM_PROCESSES", "PGJAX_PROCESS_ID")
 
 
@@ -32,9 +34,8 @@ def check_request(coordinator: Any, num_processes: Any, process_id: Any) -> tupl
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"coordinator={coordinator!r} is not allowed: HOST:PORT, e.g. "
                          "127.0.0.1:12355")
-    for name, value, least in (("num_processes", num_processes, 1), ("process_id", process_id, 0)):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
-            raise ValueError(f"{name}={value!r} is not allowed: an integer of at least {least}")
+    check_count("num_processes", num_processes)
+    check_count("process_id", process_id, 0)
     if process_id >= num_processes:
         raise ValueError(f"process_id={process_id} is not allowed: the {num_processes} "
                          f"processes are 0 .. {num_processes - 1}")

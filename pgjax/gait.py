@@ -77,6 +77,7 @@ from pgjax.envs.core import Environment, make_timestep
 from pgjax.envs.spaces import Box
 from pgjax.envs.wrappers import TimeLimit, Wrapper
 from pgjax.nets import Network
+from pgjax.settings import check_count
 from pgjax.types import Array, PRNGKey, TimeStep
 
 GAIT_PARAM_NAMES = (
@@ -349,8 +350,7 @@ def make_gait_env(backend: str = "generalized", num_steps: int = 200,
     Raises:
         ValueError: for a bad backend, ``num_steps``, ``control_dt`` or gain.
     """
-    if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 1:
-        raise ValueError(f"num_steps={num_steps!r} is not allowed: a positive integer")
+    check_count("num_steps", num_steps)
     if not (math.isfinite(control_dt) and control_dt > 0):
         raise ValueError(f"control_dt={control_dt!r} is not allowed: a positive number of "
                          "seconds")

@@ -47,6 +47,7 @@ from pgjax.envs.core import Environment, check_action
 from pgjax.envs.gridworld import Gridworld
 from pgjax.envs.registry import make
 from pgjax.envs.spaces import Box, Discrete
+from pgjax.settings import check_count
 from pgjax.types import PRNGKey
 from pgjax.writers import _atomic_open
 
@@ -100,13 +101,6 @@ class _Episode(NamedTuple):
 
 
 # --------------------------------------------------------------------------- checks
-
-
-def _check_positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) \
-            or value < 1:
-        raise ValueError(f"{name}={value!r} is not allowed: a positive integer")
-    return int(value)
 
 
 def _check_free(path: Path, overwrite: bool) -> None:
@@ -771,11 +765,10 @@ def render_episode(
     if not out.parent.is_dir():
         raise ValueError(f"path={str(path)!r}: the folder {str(out.parent)!r} does not exist")
     _check_free(out, overwrite)
-    limit = None if max_steps is None else _check_positive_int("max_steps", max_steps)
-    frame_ms = _check_positive_int("frame_ms", frame_ms)
-    width, height = _check_positive_int("width", width), _check_positive_int("height", height)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed={seed!r} is not allowed: a non-negative integer")
+    limit = None if max_steps is None else check_count("max_steps", max_steps)
+    frame_ms = check_count("frame_ms", frame_ms)
+    width, height = check_count("width", width), check_count("height", height)
+    check_count("seed", seed, 0)
     if renderer not in RENDERERS:
         raise ValueError(f"renderer={renderer!r} is not allowed; allowed: {', '.join(RENDERERS)}")
     env_obj, env_params = _resolve(env, params, policy, env_options)

@@ -132,6 +132,21 @@ def _kind_of(annotation: Any) -> tuple[str, bool]:
 _INFO_CACHE: dict[type, tuple[SettingInfo, ...]] = {}
 
 
+def check_count(name: str, value: Any, least: int = 1) -> int:
+    """``value`` as an ``int`` if it is an integer (not a bool) of at least ``least``.
+
+    Raises:
+        ValueError: ``"{name}={value!r} is not allowed: a positive integer"`` (or "a
+            non-negative integer", or "an integer of at least N").
+    """
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer) \
+            or value < least:
+        allowed = ("a positive integer" if least == 1 else "a non-negative integer"
+                   if least == 0 else f"an integer of at least {least}")
+        raise ValueError(f"{name}={value!r} is not allowed: {allowed}")
+    return int(value)
+
+
 def settings_of(cls: type) -> tuple[SettingInfo, ...]:
     """The declared settings of a dataclass type (fields made by ``setting``)."""
     if cls in _INFO_CACHE:

@@ -29,6 +29,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from pgjax.settings import check_count
+
 RUNS = "runs"
 ENVS = "envs"
 
@@ -51,12 +53,6 @@ class DeviceLayout:
 
     def replicated(self) -> NamedSharding:
         return NamedSharding(self.mesh, P())
-
-
-def _positive(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name}={value!r} is not allowed: a positive integer")
-    return int(value)
 
 
 def device_layout(devices: int | str | None, env_devices: int = 1, *, num_runs: int,
@@ -88,8 +84,8 @@ def device_layout(devices: int | str | None, env_devices: int = 1, *, num_runs: 
     elif isinstance(devices, str):
         raise ValueError(f"devices={devices!r} is not allowed: a positive integer or 'all'")
     else:
-        count = _positive("devices", devices)
-    envs = _positive("env_devices", env_devices)
+        count = check_count("devices", devices)
+    envs = check_count("env_devices", env_devices)
     if count > len(available):
         raise ValueError(f"devices={count} is not allowed: this machine has {len(available)} "
                          f"{available[0].platform} device(s) (on a CPU, "

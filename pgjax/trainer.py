@@ -46,7 +46,7 @@ from pgjax.rollout import (
     summarize_episodes,
     training_env,
 )
-from pgjax.settings import check_fields, setting
+from pgjax.settings import check_count, check_fields, setting
 from pgjax.sharding import RUNS, DeviceLayout, shard_envs
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape
 
@@ -529,9 +529,7 @@ class BatchedTrainer:
 
     def __init__(self, trainer: Trainer, num_runs: int, hparams_axis: int | None = None,
                  run_batch: int | str | None = None):
-        if isinstance(num_runs, bool) or not isinstance(num_runs, int | np.integer) \
-                or num_runs < 1:
-            raise ValueError(f"num_runs={num_runs!r} is not allowed: at least 1 run")
+        check_count("num_runs", num_runs)
         self.trainer = trainer
         self.num_runs = int(num_runs)
         self.hparams_axis = hparams_axis

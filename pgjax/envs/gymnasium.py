@@ -53,6 +53,7 @@ from pgjax.envs.registry import make
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.wrappers import TimeLimit
 from pgjax.render import StateDrawer, can_draw, checked_action
+from pgjax.settings import check_count
 from pgjax.types import Array, PRNGKey, TimeStep
 
 if TYPE_CHECKING:
@@ -714,9 +715,7 @@ def to_gymnasium_vector(env: str | Environment, params: Any = None, num_envs: in
     """
     from gymnasium.vector import AutoresetMode
 
-    if isinstance(num_envs, bool | np.bool_) or not isinstance(num_envs, int | np.integer) \
-            or num_envs < 1:
-        raise ValueError(f"num_envs={num_envs!r} is not allowed: a positive integer")
+    check_count("num_envs", num_envs)
     try:
         mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) \
             else AutoresetMode(autoreset_mode)
@@ -1111,10 +1110,7 @@ def from_gymnasium(id_or_env: str | gymnasium.Env | Callable[..., gymnasium.Env]
     """
     import gymnasium
 
-    if isinstance(max_instances, bool | np.bool_) or not isinstance(max_instances,
-                                                                    int | np.integer) \
-            or max_instances < 1:
-        raise ValueError(f"max_instances={max_instances!r} is not allowed: a positive integer")
+    check_count("max_instances", max_instances)
     factory: Callable[[], Any]
     if isinstance(id_or_env, str):
         name = id_or_env
