@@ -310,12 +310,15 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             statistics reduced across them; equal to one device up to reduction order).
         run_batch: how many runs a device computes side by side (vmapped); its runs go
             ``run_batch`` at a time. A positive integer dividing the runs of a device,
-            ``"all"``, or ``None``: the runs of one device when they are split over all of
-            the machine's devices (all of them on a machine of one device;
+            ``"all"``, or ``None``: a group size that every device count of the machine
+            can use (all the runs on a machine of one device;
             ``pgjax.trainer.run_batch_size``). For a given ``run_batch`` the results do
-            not depend on the number of devices of the runs axis, to the bit; with 1, every
-            run of a sweep is bitwise the same run made alone. Recorded (resolved) in the
-            run's ``config``.
+            not depend on the number of devices of the runs axis, to the bit (within a
+            process that sees the same devices: XLA's code also depends on how many the
+            process has); with 1, every run of a sweep is bitwise the same run made alone.
+            Recorded (resolved) in the run's ``config``; a resume uses the recorded value
+            unless given another (then it continues in other groups: equal up to
+            floating-point rounding, not bitwise).
         **settings: learner, hyperparameter and loop settings by name (``pgjax algos
             NAME``); ``total_steps`` is the budget of environment steps.
 
@@ -333,14 +336,15 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
             raise ValueError(f"out={str(out)!r} and resume={str(resume)!r} differ: a resumed "
                              "run writes into its own folder")
         recorded = resume_settings(resume, env, algo, seed, num_seeds, sweep, env_options,
-                                   {**settings, "run_batch": run_batch})
+                                   settings)
         # the objects given (an (env, params) pair, an AlgoSpec) are kept once their names
         # match the run's; otherwise the run's names are made again
         env = recorded["env"] if env is None else env
         algo = recorded["algo"] if algo is None else algo
         seed, num_seeds = recorded["seed"], recorded["num_seeds"]
         sweep, env_options = recorded["sweep"], recorded["env_options"]
-        run_batch = recorded.get("run_batch")
+        if run_batch is None:  # (runs folders from before run_batch vmapped all runs)
+            run_batch = recorded.get("run_batch", "all")
         settings = {k: v for k, v in recorded.items() if k not in RUN_KEYS}
     env = DEFAULT_ENV if env is None else env
     algo = DEFAULT_ALGO if algo is None else algo
@@ -375,7 +379,7 @@ def train(env: EnvArg | None = None, algo: AlgoArg | None = None, *, seed: int |
         key, hparams = place_inputs(layout, key, hparams, batched, bool(sweep_values))
     config = run_config(built.env_name or built.trainer.env.name, built.algo_name, seed,
                         num_seeds, sweep_values, built.env_options, built.settings,
-                        getattr(program, "run_batch", 1))
+                        program.run_batch if isinstance(program, BatchedTrainer) else None)
     if out is None and resume is None:
         result_out, timing = drive(program, key, hparams, callback, num_chunks,
                                    stop_on_nonfinite=stop_on_nonfinite)
@@ -550,13 +554,14 @@ def resume_settings(path: str | Path, env: Any, algo: Any, seed: int | None,
 
 def run_config(env: str, algo: str, seed: int, num_seeds: int,
                sweep: Mapping[str, list[float]] | None, env_options: Mapping[str, Any] | None,
-               settings: Mapping[str, Any], run_batch: int = 1) -> dict[str, Any]:
+               settings: Mapping[str, Any], run_batch: int | None = None) -> dict[str, Any]:
     """The keyword arguments of ``pgjax.train`` that reproduce a run (``Result.config``);
-    ``run_batch`` as resolved (``BatchedTrainer.run_batch``)."""
+    ``run_batch`` as resolved (``BatchedTrainer.run_batch``; ``None`` for one run, which is
+    computed unbatched, so that the configuration with more seeds gets the default)."""
     return {"env": env, "algo": algo, "seed": int(seed), "num_seeds": int(num_seeds),
             "sweep": dict(sweep) if sweep else None,
             "env_options": dict(env_options) if env_options else None,
-            "run_batch": int(run_batch), **settings}
+            "run_batch": None if run_batch is None else int(run_batch), **settings}
 
 
 __all__ = ["Result", "make_trainer", "read_run_config", "run_config", "run_keys", "train"]

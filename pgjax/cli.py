@@ -293,11 +293,9 @@ def _run_batch_arg(text: str) -> int | str:
     """``--run-batch``: ``all`` or a positive integer (checked against the runs later)."""
     if text == "all":
         return text
-    try:
-        return int(text)
-    except ValueError:
-        raise ValueError(f"--run-batch={text!r} is not allowed: a positive integer or "
-                         "'all'") from None
+    if not text.isdigit() or int(text) < 1:
+        raise ValueError(f"--run-batch={text!r} is not allowed: a positive integer or 'all'")
+    return int(text)
 
 
 def make_loggers(args: argparse.Namespace, out: Path, config: dict[str, Any], num_runs: int
@@ -322,8 +320,7 @@ def _resume_args(args: argparse.Namespace) -> dict[str, Any]:
 
     changes = [flag for flag, value in (("--config", args.config), ("--set", args.set),
                                         ("--sweep", args.sweep), ("--env-set", args.env_set),
-                                        ("--steps", args.steps), ("--out", args.out),
-                                        ("--run-batch", args.run_batch))
+                                        ("--steps", args.steps), ("--out", args.out))
                if value]
     if changes:
         raise ValueError(f"--resume {args.resume!r} continues a run with its own settings; "
@@ -366,7 +363,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                        recorded["num_seeds"], recorded.get("sweep") or {},
                        recorded.get("env_options") or {},
                        {k: v for k, v in recorded.items() if k not in RUN_KEYS},
-                       recorded.get("run_batch"))
+                       recorded.get("run_batch", "all"))
         args.env, args.algo, args.seed, args.seeds = None, None, None, None
     else:
         file = load_config_file(args.config) if args.config else RunFile()
@@ -412,7 +409,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         num_envs=None if trainer.population is not None else trainer.num_envs)
     run_batch = file.run_batch if args.run_batch is None else _run_batch_arg(args.run_batch)
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
-                        trainer.settings, resolved_run_batch(run_batch, num_runs, layout))
+                        trainer.settings, resolved_run_batch(run_batch, num_runs, layout)
+                        if num_runs > 1 else None)
     if request is not None and args.out and not args.resume:
         # every process refuses a taken folder alike, before process 0 writes anything
         check_run_dir(args.out, args.overwrite)
@@ -453,7 +451,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             overwrite=True, resume=out if args.resume else None,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
             loggers=loggers, devices=devices, env_devices=args.env_devices,
-            run_batch=config["run_batch"] if num_runs > 1 else None, **settings)
+            run_batch=config["run_batch"], **settings)
     except TrainingInterrupted as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 130
@@ -751,9 +749,10 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                             "devices split the runs)")
     train.add_argument("--run-batch", default=None, dest="run_batch", metavar="K|all",
                        help="runs one device computes side by side (vmapped); its runs go K "
-                            "at a time (default: a device's runs when split over all of "
-                            "the machine's devices, so every device count agrees to the "
-                            "bit; 1: each run bitwise as if trained alone)")
+                            "at a time (default: a group size every device count of this "
+                            "machine can use, so they agree to the bit; 1: each run bitwise "
+                            "as if trained alone). With --resume: continue in other groups "
+                            "(then not bitwise)")
     train.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                        help="join several processes with jax.distributed (also "
                             "PGJAX_COORDINATOR); process 0 writes the run folder")

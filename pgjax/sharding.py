@@ -4,7 +4,8 @@
 are independent, split across devices. Each device computes its own runs (``shard_map``),
 ``run_batch`` at a time (``BatchedTrainer``): the program of a device is the one a single
 device runs on each group, so for a given ``run_batch`` the results are bitwise those of
-one device, whatever the number of devices. (A vmap over all of a device's runs would not
+one device, whatever the number of devices (in processes that see the same devices: XLA
+compiles for the devices a process has). (A vmap over all of a device's runs would not
 be: XLA's CPU code for a reduction depends on how many rows it reduces.) With an ``envs``
 axis of several devices as well, a device's runs are vmapped together
 (``vmap(spmd_axis_name="runs")``).

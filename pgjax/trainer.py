@@ -457,11 +457,12 @@ def run_batch_size(run_batch: int | str | None, num_runs: int, run_devices: int 
 
     Args:
         run_batch: a positive integer that divides the runs of a device, ``"all"`` (every
-            run of a device at once), or ``None``: the runs one device holds when they are
-            split over all ``machine_devices`` (as many as divide them). On a machine of
-            one device that is every run at once; on a machine of several it is a group
-            size that serves every device count of that machine, so that their results
-            agree to the bit.
+            run of a device at once), or ``None``: ``num_runs / L`` with ``L`` the least
+            common multiple of the device counts the runs can be split over on this machine
+            (those ``d <= machine_devices`` that divide ``num_runs``), so that every such
+            device count computes the same groups and their results agree to the bit. On a
+            machine of one device that is every run at once; on a machine of 8 GPUs, 8 runs
+            on one device go one at a time (``"all"`` is faster there).
         num_runs: the runs (seeds x configurations).
         run_devices: the devices of the mesh's runs axis (they divide ``num_runs``).
         machine_devices: the devices JAX sees (default: ``jax.device_count()``).
@@ -472,7 +473,8 @@ def run_batch_size(run_batch: int | str | None, num_runs: int, run_devices: int 
     per_device = max(1, int(num_runs) // max(1, int(run_devices)))
     if run_batch is None:
         machine = int(machine_devices or jax.device_count())
-        return math.gcd(int(num_runs) // math.gcd(int(num_runs), machine), per_device)
+        splits = [d for d in range(1, min(machine, int(num_runs)) + 1) if num_runs % d == 0]
+        return int(num_runs) // math.lcm(*splits)
     if run_batch == "all":
         return per_device
     if isinstance(run_batch, bool) or not isinstance(run_batch, int | np.integer) \
@@ -482,7 +484,8 @@ def run_batch_size(run_batch: int | str | None, num_runs: int, run_devices: int 
     if per_device % int(run_batch):
         raise ValueError(f"run_batch={run_batch} is not allowed: it must divide the "
                          f"{per_device} run(s) of each device (seeds x configurations "
-                         "/ the devices of the runs axis)")
+                         "/ the devices of the runs axis); a resumed run can be given "
+                         "another run_batch")
     return int(run_batch)
 
 

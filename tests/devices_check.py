@@ -132,6 +132,15 @@ def main() -> None:
             leaves_equal(whole.state, resumed.state) and not metrics_equal(whole, resumed)
             and (work / name / "metrics.jsonl").read_bytes()
             == (work / "whole" / "metrics.jsonl").read_bytes())
+    # a run of all 8 runs side by side on one device cannot resume on 4 devices in its own
+    # groups; given run_batch=2 it continues in others
+    with contextlib.suppress(TrainingInterrupted):
+        pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", out=work / "regroup",
+                    num_chunks=4, callback=stop, **SMALL)
+    res["err_regroup"] = error_of(lambda: pgjax.train(resume=work / "regroup", devices=4))
+    regrouped = pgjax.train(resume=work / "regroup", devices=4, run_batch=2)
+    whole1 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", **SMALL)
+    res["regroup_param_gap"] = max_param_gap(whole1, regrouped)
     # bad input, before compiling
     res["err_too_many"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=8,
                                                        **SMALL))

@@ -76,6 +76,9 @@ def test_a_sharded_checkpoint_resumes_on_one_device_as_on_four(results: dict[str
                                                                ) -> None:
     assert results["resume_cut4_equal"]
     assert results["resume_cut1_equal"]
+    # resumed in other groups: refused unless asked, then equal up to float32 rounding
+    assert "a resumed run can be given another run_batch" in results["err_regroup"]
+    assert results["regroup_param_gap"] < 1e-4
 
 
 def test_bad_device_requests_are_refused_before_compiling(results: dict[str, Any]) -> None:
@@ -89,15 +92,16 @@ def test_bad_device_requests_are_refused_before_compiling(results: dict[str, Any
         results["err_run_batch"]
 
 
-def test_run_batch_defaults_to_the_groups_of_the_machines_finest_split() -> None:
+def test_run_batch_defaults_to_groups_every_device_count_can_use() -> None:
     from pgjax.trainer import run_batch_size
 
-    # the runs of a device when they are split over every device of the machine
+    # runs / the lcm of the device counts that split them on this machine
     assert run_batch_size(None, 8, 1, 1) == 8  # one device: all runs side by side
     assert run_batch_size(None, 8, 1, 4) == 2  # 4 devices: the same groups on 1, 2 and 4
     assert run_batch_size(None, 8, 2, 4) == 2 and run_batch_size(None, 8, 4, 4) == 2
-    assert run_batch_size(None, 6, 1, 4) == 3  # 6 runs fit 1 or 2 of the 4 devices
-    assert run_batch_size(None, 6, 3, 4) == 1  # 3 of 4 devices: 2 runs each
+    assert run_batch_size(None, 8, 1, 6) == 2  # 6 devices: 8 runs split over 1, 2 or 4
+    assert run_batch_size(None, 6, 1, 4) == 1 and run_batch_size(None, 6, 3, 4) == 1
+    assert run_batch_size(None, 12, 1, 4) == 1 and run_batch_size(None, 16, 1, 4) == 4
     assert run_batch_size("all", 8, 2) == 4 and run_batch_size(4, 8, 2) == 4
     for bad, message in ((0, "run_batch=0 is not allowed: a positive integer"),
                          (True, "run_batch=True is not allowed"),

@@ -92,6 +92,31 @@ def test_stopped_after_chunk_2_of_4_and_resumed_equals_the_whole_run_bitwise(
     assert json.loads((path / "summary.json").read_text())["status"] == "complete"
 
 
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
+                    reason="signal handlers are installed from the main thread only")
+def test_a_run_folder_from_before_run_batch_resumes_as_it_ran(tmp_path: Path) -> None:
+    # Folders written before run_batch have no such key: their runs were one vmap over all
+    # runs, and a resume (API or CLI) continues so, bitwise.
+    from pgjax.cli import main
+
+    whole = tmp_path / "whole"
+    pgjax.train("CartPole-v1", "ppo", num_seeds=2, out=whole, num_chunks=4, run_batch="all",
+                **RUNS["ppo"])
+    for how in ("api", "cli"):
+        path = tmp_path / how
+        with pytest.raises(TrainingInterrupted):
+            pgjax.train("CartPole-v1", "ppo", num_seeds=2, out=path, num_chunks=4,
+                        run_batch="all", callback=_interrupt_after(2), **RUNS["ppo"])
+        config = json.loads((path / "config.json").read_text())
+        assert config.pop("run_batch") == 2
+        (path / "config.json").write_text(json.dumps(config))
+        if how == "api":
+            pgjax.train(resume=path)
+        else:
+            assert main(["train", "--resume", str(path), "--quiet"]) == 0
+        assert (path / "metrics.jsonl").read_bytes() == (whole / "metrics.jsonl").read_bytes()
+
+
 def test_a_checkpoint_cut_off_mid_write_leaves_the_previous_one_loadable(
         whole_runs: dict[str, tuple[pgjax.Result, Path]], tmp_path: Path) -> None:
     whole, whole_dir = whole_runs["ppo"]
