@@ -428,6 +428,9 @@ def _train_in_folder(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: A
         path = Path(resume)
         abstract = jax.eval_shape(program.init, key, hparams)
         carry, metrics, meta, step = load_checkpoint(path / "checkpoints", abstract)
+        if is_primary() and read_run_config(path).get("run_batch", "all") \
+                != config["run_batch"]:  # resumed in other groups (or recorded before it)
+            write_json(path / "config.json", config)
         if is_primary():  # unreadable newer checkpoints would block saving those steps again
             for skipped in meta.get("skipped_steps", []):
                 shutil.rmtree(path / "checkpoints" / str(skipped), ignore_errors=True)

@@ -139,6 +139,8 @@ def main() -> None:
                     num_chunks=4, callback=stop, **SMALL)
     res["err_regroup"] = error_of(lambda: pgjax.train(resume=work / "regroup", devices=4))
     regrouped = pgjax.train(resume=work / "regroup", devices=4, run_batch=2)
+    res["regroup_recorded"] = json.loads((work / "regroup" / "config.json").read_text())[
+        "run_batch"]
     whole1 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", **SMALL)
     res["regroup_param_gap"] = max_param_gap(whole1, regrouped)
     # bad input, before compiling

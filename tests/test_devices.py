@@ -79,6 +79,7 @@ def test_a_sharded_checkpoint_resumes_on_one_device_as_on_four(results: dict[str
     # resumed in other groups: refused unless asked, then equal up to float32 rounding
     assert "a resumed run can be given another run_batch" in results["err_regroup"]
     assert results["regroup_param_gap"] < 1e-4
+    assert results["regroup_recorded"] == 2  # the folder records the groups it continued in
 
 
 def test_bad_device_requests_are_refused_before_compiling(results: dict[str, Any]) -> None:

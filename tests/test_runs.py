@@ -115,6 +115,8 @@ def test_a_run_folder_from_before_run_batch_resumes_as_it_ran(tmp_path: Path) ->
         else:
             assert main(["train", "--resume", str(path), "--quiet"]) == 0
         assert (path / "metrics.jsonl").read_bytes() == (whole / "metrics.jsonl").read_bytes()
+        # the resume records the groups it used
+        assert json.loads((path / "config.json").read_text())["run_batch"] == 2
 
 
 def test_a_checkpoint_cut_off_mid_write_leaves_the_previous_one_loadable(
