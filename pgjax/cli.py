@@ -278,23 +278,13 @@ def _mean(x: np.ndarray) -> float | None:
     return float(np.mean(x)) if x.size else None
 
 
-def _devices_arg(text: str | None) -> int | str | None:
-    """``--devices``: ``all`` or a positive integer."""
+def _count_or_all(flag: str, text: str | None) -> int | str | None:
+    """``--devices`` / ``--run-batch``: ``all`` or a positive integer (``None``: not given;
+    the value is checked against the run later)."""
     if text is None or text == "all":
         return text
-    try:
-        return int(text)
-    except ValueError:
-        raise ValueError(f"--devices={text!r} is not allowed: a positive integer or 'all'"
-                         ) from None
-
-
-def _run_batch_arg(text: str) -> int | str:
-    """``--run-batch``: ``all`` or a positive integer (checked against the runs later)."""
-    if text == "all":
-        return text
     if not text.isdigit() or int(text) < 1:
-        raise ValueError(f"--run-batch={text!r} is not allowed: a positive integer or 'all'")
+        raise ValueError(f"{flag}={text!r} is not allowed: a positive integer or 'all'")
     return int(text)
 
 
@@ -403,11 +393,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pgjax.sharding import device_layout
     from pgjax.trainer import resolved_run_batch
 
-    devices = _devices_arg(args.devices)
+    devices = _count_or_all("--devices", args.devices)
     layout = device_layout(  # refused before writing
         devices, args.env_devices, num_runs=num_runs,
         num_envs=None if trainer.population is not None else trainer.num_envs)
-    run_batch = file.run_batch if args.run_batch is None else _run_batch_arg(args.run_batch)
+    run_batch = file.run_batch if args.run_batch is None else _count_or_all(
+        "--run-batch", args.run_batch)
     config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
                         trainer.settings, resolved_run_batch(run_batch, num_runs, layout)
                         if num_runs > 1 else None)

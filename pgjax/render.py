@@ -167,7 +167,7 @@ def _act_fn(policy: Policy, env: Environment, deterministic: bool
 # --------------------------------------------------------------------------- episode
 
 
-def _one_action(space: Discrete | Box, action: Any) -> np.ndarray:
+def checked_action(space: Discrete | Box, action: Any) -> np.ndarray:
     """A policy's action checked against ``space`` (the jitted step cannot raise) and cast
     to its dtype: shape ``[]`` for ``Discrete`` (``[1]`` is accepted), the space's shape for
     a ``Box``.
@@ -202,7 +202,7 @@ def _run_episode(key: PRNGKey, env: Environment, params: Any,
     terminated = False
     for t in range(max_steps):
         k_act, k_step = jax.random.split(jax.random.fold_in(k_run, t))
-        action = _one_action(space, act(k_act, np.asarray(ts.obs)))
+        action = checked_action(space, act(k_act, np.asarray(ts.obs)))
         state, ts = step(k_step, state, action, params)
         states.append(state)
         rewards.append(float(ts.reward))
@@ -691,12 +691,6 @@ class StateDrawer:
             assert isinstance(self.base, BraxEnv)
             return _brax_frames(self.base, states, self.width, self.height, self.renderer)
         return _draw_frames(self._draw, states, self.width, self.height)
-
-
-def checked_action(space: Discrete | Box, action: Any) -> np.ndarray:
-    """One action of ``space`` from a policy, checked and cast (``ValueError`` for a batch
-    or an action outside the space); the host-side steps of pgjax's adapters use it."""
-    return _one_action(space, action)
 
 
 def render_episode(

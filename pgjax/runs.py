@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.distributed import is_primary, to_host
+from pgjax.distributed import is_primary, multiprocess, to_host
 from pgjax.trainer import (
     BatchedTrainer,
     Chunk,
@@ -196,7 +196,7 @@ def _manager(path: Path, keep: int | None = None) -> Any:
 
     me = jax.process_index()  # one process writes (process 0) or reads (each its own)
     several = {"multiprocessing_options": ocp.options.MultiprocessingOptions(
-        primary_host=me, active_processes={me})} if jax.process_count() > 1 else {}
+        primary_host=me, active_processes={me})} if multiprocess() else {}
     options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
                                            enable_async_checkpointing=False, **several)
     return ocp.CheckpointManager(path.absolute(), options=options, item_names=("arrays", "meta"))
@@ -393,6 +393,8 @@ class RunFolder(DriveHooks):
         interrupt: the SIGINT flag to obey at chunk boundaries.
     """
 
+    writes_checkpoints = True
+
     def __init__(self, path: Path, program: Trainer | BatchedTrainer, steps_per_iteration: int,
                  checkpoint_every: int, keep_checkpoints: int, meta: Mapping[str, Any],
                  loggers: Sequence[MetricLogger] = (), interrupt: InterruptFlag | None = None):
@@ -473,7 +475,7 @@ class RunFolder(DriveHooks):
                       "elapsed_s": round(p.elapsed_s, 6), "steps_per_s": round(p.steps_per_s, 3)})
         end = chunk.done >= self.program.num_iterations
         asked = self.interrupt is not None and self.interrupt.requested
-        if jax.process_count() > 1:  # every process stops at the same boundary
+        if multiprocess():  # every process stops at the same boundary
             from jax.experimental import multihost_utils
 
             asked = bool(np.any(multihost_utils.process_allgather(np.int32(asked))))

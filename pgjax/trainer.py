@@ -709,7 +709,12 @@ class Resume(NamedTuple):
 
 class DriveHooks:
     """What ``drive`` calls between chunks besides the progress callback (the run folder
-    of ``pgjax.train(out=...)`` is one). Each method may raise to stop the run."""
+    of ``pgjax.train(out=...)`` is one). Each method may raise to stop the run.
+
+    ``writes_checkpoints``: whether ``nonfinite`` can name a checkpoint (for the report of a
+    run that diverged before its first one)."""
+
+    writes_checkpoints = False
 
     def chunk(self, chunk: Chunk) -> None:
         """After every chunk whose metrics and parameters are finite."""
@@ -892,8 +897,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
                                       time_axis, nan_only)
             if report is not None:
                 raise NonFiniteError(report, hooks.nonfinite(record, report),
-                                     getattr(hooks, "path", None) is not None,
-                                     time_axis == 1)
+                                     hooks.writes_checkpoints, time_axis == 1)
         if callback is not None:
             callback(progress)
         hooks.chunk(record)
