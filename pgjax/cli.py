@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pgjax.api import DEFAULT_ALGO, DEFAULT_ENV, RUN_KEYS
+from pgjax.types import DependencyError
 
 if TYPE_CHECKING:
     from pgjax.envs.spaces import Box, Discrete
@@ -171,10 +172,8 @@ def load_config_file(path: str) -> RunFile:
         raise ValueError(f"--config {path!r}: no such file")
     try:
         if source.suffix.lower() == ".toml":
-            if sys.version_info >= (3, 11):
-                import tomllib
-            else:  # pragma: no cover - Python 3.10
-                import tomli as tomllib
+            import tomllib
+
             data = tomllib.loads(source.read_text())
         else:
             data = json.loads(source.read_text())
@@ -582,10 +581,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_envs(args: argparse.Namespace) -> int:
     import pgjax
-    from pgjax.envs.brax import table_spec
+    from pgjax.envs.brax import install_problem, table_spec
 
     import_modules(args.imports or [])
     names = pgjax.registered_envs()
+    problem = install_problem()
+    if problem is not None:  # the rows are listed; making one of them would fail
+        print(f"pgjax: warning: {problem}", file=sys.stderr)
     width = max(map(len, names), default=0)
     for name, desc in names.items():
         # brax's sizes come from a table: making a brax environment would import brax
@@ -821,7 +823,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.fn(args))
-    except ValueError as exc:
+    except (ValueError, DependencyError) as exc:
         print(f"pgjax: error: {exc}", file=sys.stderr)
         return 2
 

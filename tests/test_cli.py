@@ -330,3 +330,18 @@ def test_the_cli_caches_compiled_programs_unless_told_not_to(tmp_path: Path) -> 
     assert (tmp_path / "a" / "metrics.jsonl").read_bytes() == \
         (tmp_path / "b" / "metrics.jsonl").read_bytes() == \
         (tmp_path / "off" / "metrics.jsonl").read_bytes()
+
+
+def test_readme_config_file_example_is_a_valid_run(tmp_path: Path) -> None:
+    from pgjax.cli import check_file_settings, load_config_file
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = readme.split("```toml\n", 1)[1].split("```", 1)[0]
+    path = tmp_path / "run.toml"
+    path.write_text(block)
+    run = load_config_file(str(path))
+    assert (run.env, run.algo, run.num_seeds) == ("Pendulum-v1", "ppo", 4)
+    assert run.sweep == {"gamma": [0.95, 0.99]} and run.env_options == {"max_steps": 100}
+    check_file_settings(str(path), run.settings, pgjax.get_algo("ppo"), "ppo")
+    trainer, hparams = pgjax.make_trainer(run.env, run.algo, run.env_options, **run.settings)
+    assert trainer.shape.num_envs > 0 and float(hparams.learning_rate) == 0.001

@@ -83,6 +83,7 @@ def test_install_cell_never_installs_pypi_pgjax(tmp_path: Path) -> None:
         [cmd] = _run_install(ROOT / "notebooks", repo)
         assert cmd[:4] == [sys.executable, "-m", "pip", "install"]
         assert cmd[-2:] == ["-e", str(ROOT)] and "pgjax" not in cmd
+        assert cmd[-4:-2] == ["-c", str(ROOT / "constraints.txt")]  # the tested versions
     # outside a checkout, with PGJAX_REPO (with or without its git+ prefix)
     for repo in ("https://example.invalid/pgjax-rl.git", "git+https://example.invalid/pgjax-rl.git"):
         [cmd] = _run_install(tmp_path, repo)
@@ -94,9 +95,6 @@ def test_install_cell_never_installs_pypi_pgjax(tmp_path: Path) -> None:
 
 
 def test_distribution_name_is_not_pypi_pgjax() -> None:
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:
-        import tomli as tomllib
+    import tomllib
     name = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["name"]
     assert name == "pgjax-rl" != "pgjax"

@@ -17,7 +17,9 @@ if importlib.util.find_spec("pgjax") is None:  # a fresh kernel: install pgjax-r
     root = next((d for d in (here, *here.parents) if (d / "pyproject.toml").is_file()
                  and 'name = "pgjax-rl"' in (d / "pyproject.toml").read_text()), None)
     if root is not None:                      # this notebook sits in a checkout
-        subprocess.run([*pip, "-e", str(root)], check=True)
+        lock = root / "constraints.txt"        # the versions CI tested
+        subprocess.run([*pip, *(["-c", str(lock)] if lock.is_file() else []), "-e", str(root)],
+                       check=True)
         sys.path.insert(0, str(root))         # an editable install is seen only after a restart
     elif os.environ.get("PGJAX_REPO"):        # e.g. https://github.com/OWNER/REPO.git
         url = os.environ["PGJAX_REPO"].removeprefix("git+")
