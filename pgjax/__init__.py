@@ -50,7 +50,18 @@ from pgjax.trainer import (
 )
 from pgjax.types import EpisodeInfo, Learner, RunShape, TimeStep, Transition
 
-__version__ = "0.2.0.dev0"
+
+def _installed_version() -> str:
+    # One source of truth: pyproject.toml's version, as the installed distribution records it.
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pgjax-rl")
+    except PackageNotFoundError:  # a source tree on sys.path without an install
+        return "0+unknown"
+
+
+__version__ = _installed_version()
 
 __all__ = [
     "AlgoSpec",

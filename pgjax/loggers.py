@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from pgjax.types import DependencyError
 from pgjax.writers import BANDS, FILLS, PlotData, fill_gaps, json_safe, plot_curves, read_jsonl
 
 X_AXES = ("env_steps", "time")
@@ -229,8 +230,8 @@ def _import_wandb() -> Any:
     try:
         import wandb
     except ImportError as exc:
-        raise ImportError(f"WandbLogger needs the wandb package, which is not installed: "
-                          f"{WANDB_INSTALL}") from exc
+        raise DependencyError(f"WandbLogger needs the wandb package, which is not installed: "
+                              f"{WANDB_INSTALL}") from exc
     version = getattr(wandb, "__version__", "0")
     parts = []
     for part in str(version).split(".")[:3]:
@@ -238,8 +239,8 @@ def _import_wandb() -> Any:
         parts.append(int(digits or 0))
     if tuple(parts) < WANDB_MIN_VERSION:
         need = ".".join(map(str, WANDB_MIN_VERSION))
-        raise ImportError(f"WandbLogger needs wandb>={need} (several runs side by side), "
-                          f"found {version}: {WANDB_INSTALL}")
+        raise DependencyError(f"WandbLogger needs wandb>={need} (several runs side by side), "
+                              f"found {version}: {WANDB_INSTALL}")
     return wandb
 
 

@@ -15,6 +15,12 @@ Array = jax.Array
 Metrics = dict[str, Array]
 
 
+class DependencyError(ImportError):
+    """A package pgjax needs here is missing or of a version that does not work; the
+    message is one line naming the versions and the command that fixes it (the CLI prints
+    it as ``pgjax: error: ...`` without a traceback)."""
+
+
 class TimeStep(NamedTuple):
     """What an environment returns from ``reset`` and ``step``.
 

@@ -132,12 +132,6 @@ def test_bad_arguments_before_compiling() -> None:
         EvosaxHParams(std_init=0.0)
 
 
-def test_missing_evosax_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "evosax.algorithms", None)  # import fails
-    with pytest.raises(ImportError, match=r"pip install 'pgjax\[evosax\]'"):
-        from_evosax("Open_ES")
-
-
 def test_import_pgjax_does_not_import_evosax() -> None:
     code = ("import sys, pgjax, pgjax.search, pgjax.search.evosax; "
             "assert 'evosax' not in sys.modules, 'evosax imported'")

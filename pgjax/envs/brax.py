@@ -30,7 +30,7 @@ from pgjax.envs.core import Environment, EnvSpec, make_timestep
 from pgjax.envs.registry import _check_max_steps, close_match, register
 from pgjax.envs.spaces import Box
 from pgjax.envs.wrappers import TimeLimit
-from pgjax.types import Array, PRNGKey, TimeStep
+from pgjax.types import Array, DependencyError, PRNGKey, TimeStep
 
 BACKENDS = ("generalized", "positional", "spring", "mjx")
 """brax's physics pipelines (``PipelineEnv``'s ``backend`` argument)."""
@@ -78,6 +78,100 @@ BRAX_ENVS: dict[str, BraxEnvInfo] = {
 }
 
 PREFIX = "brax/"
+
+INSTALL_PACKAGES = ("brax", "mujoco", "mujoco-mjx")
+"""The distributions whose versions decide whether brax can build its environments."""
+
+KNOWN_BREAKS: dict[str, str] = {
+    "mujoco": "brax 0.14 reads MjModel.geom_solmix, which mujoco 4.1 no longer has",
+    "mujoco-mjx": "mujoco-mjx 4.1 needs mujoco 4.1, which brax 0.14 cannot load",
+}
+"""Why a version outside pgjax's range breaks, per distribution (shown in the message)."""
+
+
+class BraxInstallError(DependencyError):
+    """The installed brax and mujoco do not work together (raised before brax is imported)."""
+
+
+def _installed(name: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(name)
+    except PackageNotFoundError:
+        return None
+
+
+def _required_ranges() -> dict[str, str]:
+    """pgjax-rl's own version ranges for ``INSTALL_PACKAGES``, from its install's metadata
+    (``{}`` for a source tree that is not installed)."""
+    from importlib.metadata import PackageNotFoundError, requires
+
+    from packaging.requirements import Requirement
+
+    try:
+        lines = requires("pgjax-rl") or []
+    except PackageNotFoundError:
+        return {}
+    ranges = {}
+    for line in lines:
+        req = Requirement(line)
+        if req.name in INSTALL_PACKAGES and req.marker is None:
+            ranges[req.name] = str(req.specifier)
+    return ranges
+
+
+def install_problem(
+    versions: dict[str, str | None] | None = None, ranges: dict[str, str] | None = None
+) -> str | None:
+    """One line saying why the installed brax cannot build environments, or ``None``.
+
+    Reads distribution metadata only: nothing is imported and nothing is traced.
+
+    Args:
+        versions: installed versions of ``INSTALL_PACKAGES`` (``None`` for one that is
+            missing); by default those of this Python environment.
+        ranges: the allowed ranges (``{"mujoco": ">=3.2,<4.1"}``); by default pgjax-rl's own
+            requirements as installed.
+
+    Returns:
+        ``None`` when every installed version is inside its range, else a message naming
+        brax's and mujoco's versions, what breaks and the command that fixes it.
+    """
+    from packaging.specifiers import SpecifierSet
+    from packaging.version import InvalidVersion, Version
+
+    versions = {n: _installed(n) for n in INSTALL_PACKAGES} if versions is None else versions
+    ranges = _required_ranges() if ranges is None else ranges
+    if versions.get("brax") is None:
+        return ("brax is not installed; brax/ environments need it: "
+                'pip install "pgjax-rl"  (brax is one of its dependencies)')
+    outside = []
+    for name, allowed in ranges.items():
+        found = versions.get(name)
+        if found is None:
+            continue
+        try:
+            inside = Version(found) in SpecifierSet(allowed)
+        except InvalidVersion:
+            inside = False
+        if not inside:
+            outside.append(name)
+    if not outside:
+        return None
+    why = "; ".join(KNOWN_BREAKS.get(n, f"{n} {versions[n]} is untested") for n in outside)
+    fix = " ".join(f'"{n}{ranges[n]}"' for n in outside)
+    installed = ", ".join(f"{n} {versions[n]}" for n in INSTALL_PACKAGES if versions.get(n))
+    return (f"brax environments cannot be built with {installed} "
+            f"(pgjax needs {', '.join(f'{n}{ranges[n]}' for n in outside)}: {why}); "
+            f"fix: pip install {fix}")
+
+
+def check_install() -> None:
+    """Raise ``BraxInstallError`` with ``install_problem()``'s line when there is one."""
+    problem = install_problem()
+    if problem is not None:
+        raise BraxInstallError(problem)
 
 
 def _spaces(obs_size: int, action_size: int) -> tuple[Box, Box]:
@@ -248,6 +342,8 @@ def make_brax(
 
     Raises:
         ValueError: for an unknown environment, backend or option, or a bad ``max_steps``.
+        BraxInstallError: when the installed brax and mujoco do not work together (before
+            brax is imported).
     """
     where = f"{PREFIX}{env_name}"
     if env_name not in BRAX_ENVS:
@@ -260,6 +356,7 @@ def make_brax(
             f"{where}: backend={backend!r} is not allowed; allowed: {', '.join(info.backends)}"
         )
     limit = _check_max_steps(max_steps, where)
+    check_install()
     cls = _brax_class(info)
     allowed = constructor_options(cls)
     unknown = sorted(set(options) - set(allowed))

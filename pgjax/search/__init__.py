@@ -139,7 +139,7 @@ _register("cmaes", make_cmaes, CMAESConfig(episodes_per_candidate=3), CMAESHPara
           "weights (active CMA).")
 _register("evosax", make_evosax, EvosaxConfig(), EvosaxHParams(),
           "Any evosax 0.3.2 distribution-based strategy (strategy=Open_ES, ARS, CMA_ES, ...; "
-          "needs pgjax[evosax]); evosax minimises, the adapter negates the fitness.")
+          "needs pgjax-rl[evosax]); evosax minimises, the adapter negates the fitness.")
 
 
 def search_algo(name: str, network: Network | None = None, **config: Any) -> AlgoSpec:

@@ -1,4 +1,4 @@
-"""Any evosax strategy as a pgjax ``Searcher`` (evosax 0.3.2, ``pip install pgjax[evosax]``).
+"""Any evosax strategy as a pgjax ``Searcher`` (evosax 0.3.2, ``pip install 'pgjax-rl[evosax]'``).
 
 The adapter wraps one of evosax's distribution-based algorithms (``Open_ES``, ``ARS``,
 ``CMA_ES``, ``SNES``, ``PGPE``, ``xNES``, ...: those with a search distribution whose
@@ -53,10 +53,10 @@ from pgjax.search.core import Searcher
 from pgjax.search.learner import SearchSettings, searcher_factory
 from pgjax.settings import check_fields, setting
 from pgjax.trainer import SearchTrainConfig
-from pgjax.types import Array, Metrics, PRNGKey
+from pgjax.types import Array, DependencyError, Metrics, PRNGKey
 
 EVOSAX_VERSION = "0.3.2"
-INSTALL_HINT = "pip install 'pgjax[evosax]'"
+INSTALL_HINT = "pip install 'pgjax-rl[evosax]'"
 OPTIMIZERS = ("adam", "sgd", "default")
 
 
@@ -127,8 +127,8 @@ def _algorithms() -> tuple[dict[str, type], dict[str, type]]:
             population_based_algorithms,
         )
     except ImportError as err:
-        raise ImportError(f"the evosax adapter needs evosax {EVOSAX_VERSION}, which is not "
-                          f"installed: {INSTALL_HINT}") from err
+        raise DependencyError(f"the evosax adapter needs evosax {EVOSAX_VERSION}, which is not "
+                              f"installed: {INSTALL_HINT}") from err
     return dict(distribution_based_algorithms), dict(population_based_algorithms)
 
 
@@ -210,7 +210,7 @@ def make_evosax(config: EvosaxConfig, num_params: int, num_generations: int) -> 
         ValueError: for an unknown strategy (with a close match), constructor arguments it
             does not take, or a strategy evosax refuses to build for ``P`` and ``D`` (an
             odd population for an antithetic one), all before anything is compiled.
-        ImportError: when evosax is not installed (``pip install 'pgjax[evosax]'``).
+        ImportError: when evosax is not installed (``pip install 'pgjax-rl[evosax]'``).
     """
     cls = _strategy_class(config)
     name = config.strategy
@@ -316,7 +316,7 @@ def from_evosax(strategy: str | type, population_size: int = 64, *,
     Raises:
         ValueError: for an unknown strategy (with a close match) or constructor arguments
             it does not take, at once.
-        ImportError: when evosax is not installed (``pip install 'pgjax[evosax]'``).
+        ImportError: when evosax is not installed (``pip install 'pgjax-rl[evosax]'``).
     """
     if isinstance(strategy, str):
         config = EvosaxConfig(strategy=strategy, population_size=population_size,
