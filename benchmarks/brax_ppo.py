@@ -67,8 +67,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
     },
 }
+# The smoke run: two updates, 8 evaluation episodes (128 x 1000 steps per evaluation were
+# about a fifth of its time here)
 QUICK = {"num_timesteps": 2 * 64 * 4 * 5, "num_envs": 64, "batch_size": 64,
-         "num_minibatches": 4, "eval_every": 1}
+         "num_minibatches": 4, "eval_every": 1, "eval_episodes": 8}
 EVAL_EPISODES = 128
 EPISODE_LENGTH = 1000
 
@@ -101,7 +103,8 @@ def pgjax_settings(cfg: dict) -> dict:
         "entropy_coef": cfg["entropy_cost"], "value_coef": 0.5, "clip_value": False,
         "max_grad_norm": 1e9,  # brax.training clips no gradient by default
         "reward_scale": cfg["reward_scaling"], "normalize_observations": True,
-        "normalize_advantages": True, "eval_episodes": EVAL_EPISODES,
+        "normalize_advantages": True,
+        "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
         "eval_deterministic": False, "eval_max_steps": EPISODE_LENGTH, **BRAX_NETWORKS,
     }
 
@@ -176,7 +179,8 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
             unroll_length=cfg["unroll_length"], discounting=cfg["discounting"],
             learning_rate=cfg["learning_rate"], entropy_cost=cfg["entropy_cost"],
             reward_scaling=cfg["reward_scaling"], normalize_observations=True,
-            num_eval_envs=EVAL_EPISODES, seed=seed, progress_fn=progress)
+            num_eval_envs=cfg.get("eval_episodes", EVAL_EPISODES), seed=seed,
+            progress_fn=progress)
     trained = [(s, m) for s, m in points if s > 0]
     walls = np.diff([0.0] + [m["training/walltime"] for _, m in trained])
     # brax's epochs compile on first use, and its second compiles again here (the

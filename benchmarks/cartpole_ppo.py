@@ -462,7 +462,7 @@ def main() -> None:
                      "config": {**cfg, "seeds": seeds}})
         print(f"pgjax x{seeds} seeds: {r['env_steps_per_s']:,.0f} steps/s, "
               f"{r['seeds_reaching_475']}/{seeds} seeds >= 475")
-    for n in (1, 64, 1024, 16_384):
+    for n in (1, 1024) if args.quick else (1, 64, 1024, 16_384):  # one program per size
         steps = 256 if args.quick else 2048
         rows.append(raw_throughput(n, max(16, steps // max(1, n // 1024))))
         print(f"raw CartPole x{n}: {rows[-1]['env_steps_per_s']:,.0f} steps/s")

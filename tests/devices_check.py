@@ -1,7 +1,9 @@
 """The multi-device checks of tests/test_devices.py, run in a subprocess with four forced
 host devices (XLA_FLAGS must be set before JAX starts, so not in the test process).
 
-Usage: python tests/devices_check.py OUT.json WORKDIR; writes one JSON object of results.
+Usage: python tests/devices_check.py OUT.json WORKDIR [--full]; writes one JSON object of
+results. ``--full`` runs only the whole default runs (500k steps) on one and two devices,
+the slow set's check (tests/test_devices.py).
 """
 
 from __future__ import annotations
@@ -56,8 +58,23 @@ def error_of(fn: object) -> str:
     return ""
 
 
+def full_runs() -> dict[str, object]:
+    """A whole default run (500k steps) with its 4 environments on one and on two devices."""
+    full = pgjax.train("CartPole-v1", "ppo", eval_episodes=20)
+    full_split = pgjax.train("CartPole-v1", "ppo", eval_episodes=20, devices=2,
+                             env_devices=2)
+    curve = lambda r: np.nanmean(r.metrics["episode_return"][-100:])  # noqa: E731
+    return {"devices": len(jax.devices()),
+            "envs_full_eval": [float(full.eval_returns.mean()),
+                               float(full_split.eval_returns.mean())],
+            "envs_full_final_train_return": [float(curve(full)), float(curve(full_split))]}
+
+
 def main() -> None:
     out, work = Path(sys.argv[1]), Path(sys.argv[2])
+    if "--full" in sys.argv[3:]:
+        out.write_text(json.dumps(full_runs()))
+        return
     res: dict[str, object] = {"devices": len(jax.devices())}
     # runs axis: 8 seeds over 4 devices against the same 8 seeds on one device
     one = pgjax.train("CartPole-v1", "ppo", num_seeds=8, **SMALL)
@@ -108,13 +125,6 @@ def main() -> None:
     res["envs_return_gap"] = float(np.nanmax(np.abs(
         base.metrics["episode_return"] - split.metrics["episode_return"])))
     res["envs_eval"] = [float(base.eval_returns.mean()), float(split.eval_returns.mean())]
-    full = pgjax.train("CartPole-v1", "ppo", eval_episodes=20)
-    full_split = pgjax.train("CartPole-v1", "ppo", eval_episodes=20, devices=2,
-                             env_devices=2)
-    res["envs_full_eval"] = [float(full.eval_returns.mean()),
-                             float(full_split.eval_returns.mean())]
-    curve = lambda r: np.nanmean(r.metrics["episode_return"][-100:])  # noqa: E731
-    res["envs_full_final_train_return"] = [float(curve(full)), float(curve(full_split))]
     # a checkpoint of a sharded run resumes on one device as on four
     whole = pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=4, out=work / "whole",
                         num_chunks=4, **SMALL)

@@ -103,6 +103,8 @@ def test_probe_environments(algo: str, probe: int) -> None:
 # -- CartPole -------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 84 s here; the default set: test_api's one seed solving CartPole with
+# these defaults, the schedule tests and the vmapped-seeds-equal-separate-runs tests
 def test_ppo_solves_cartpole_for_several_seeds_vmapped() -> None:
     out = pgjax.train("CartPole-v1", "ppo", num_seeds=4)
     hp = out.hparams

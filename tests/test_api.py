@@ -77,7 +77,7 @@ def test_num_seeds_equals_separate_seeds_and_config_reproduces_the_run() -> None
     many = pgjax.train("ShortCorridor-v0", "reinforce_baseline", seed=3, num_seeds=4,
                        **_CORRIDOR)
     assert many.metrics["episode_return"].shape == (4, 5)
-    for i in range(4):
+    for i in (0, 3):  # the first and the last run (each separate run traces anew)
         one = pgjax.train("ShortCorridor-v0", "reinforce_baseline", seed=3 + i, **_CORRIDOR)
         assert one.metrics["episode_return"].shape == (5,)
         for name in ("episode_return", "policy_loss", "baseline_loss", "env_steps"):

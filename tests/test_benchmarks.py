@@ -17,7 +17,7 @@ REQUIRED = {"system", "task", "config", "compile_s", "wall_s", "env_steps_per_s"
 @pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
 def test_benchmark_quick_run(script: Path, tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = json.loads((tmp_path / f"{script.stem}.json").read_text())
     assert rows and all(set(row) >= REQUIRED for row in rows)

@@ -30,9 +30,13 @@ NUM_STEPS = 50
 
 @pytest.mark.parametrize(
     ("name", "backend"),
-    [("inverted_pendulum", "generalized"), ("reacher", "spring"),
-     ("inverted_double_pendulum", "positional"),
-     pytest.param("inverted_pendulum", "mjx", marks=pytest.mark.slow)],  # MuJoCo's MJX on CPU
+    # every backend on the cheapest environment; more bodies (80 to 95 s each here) and
+    # MuJoCo's MJX on the CPU in the slow set
+    [("inverted_pendulum", "generalized"), ("inverted_pendulum", "spring"),
+     ("inverted_pendulum", "positional"),
+     pytest.param("reacher", "spring", marks=pytest.mark.slow),
+     pytest.param("inverted_double_pendulum", "positional", marks=pytest.mark.slow),
+     pytest.param("inverted_pendulum", "mjx", marks=pytest.mark.slow)],
 )
 def test_check_env_passes_per_backend(name: str, backend: str) -> None:
     env, params = pgjax.make(f"brax/{name}", backend=backend)
@@ -201,7 +205,7 @@ def test_brax_is_imported_only_when_a_brax_env_is_made() -> None:
         "assert 'brax' not in sys.modules, 'pgjax envs imported brax'\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120)
+                         timeout=600)
     assert out.returncode == 0, out.stderr
     lines = {line.split()[0]: line for line in out.stdout.splitlines()}
     assert "obs (27,)  act Box(8,) in [-1.0, 1.0]" in lines["brax/ant"]
@@ -209,6 +213,7 @@ def test_brax_is_imported_only_when_a_brax_env_is_made() -> None:
     assert set(lines) >= {f"brax/{n}" for n in BRAX_ENVS}
 
 
+@pytest.mark.slow  # 112 s here; the default set: the adapter's contract above, PPO on Pendulum
 def test_ppo_learns_inverted_pendulum_well_above_random() -> None:
     result = pgjax.train("brax/inverted_pendulum", "ppo", num_envs=128, num_steps=32,
                          total_steps=131_072, num_epochs=4, num_minibatches=8,

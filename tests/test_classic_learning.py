@@ -4,6 +4,7 @@ baseline improve it well above a random policy (about -1,240 here)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import pgjax
 
@@ -22,6 +23,8 @@ def test_ppo_solves_pendulum_for_three_seeds_under_vmap() -> None:
     assert np.all(per_seed >= -250), per_seed
 
 
+@pytest.mark.slow  # 1.5M steps, 47 s here; the default set: A2C on CartPole
+# (test_actor_critic.py), Gaussian policies learning Pendulum with PPO, REINFORCE and TRPO
 def test_a2c_improves_pendulum_well_above_random() -> None:
     result = pgjax.train("Pendulum-v1", "a2c", num_seeds=2, total_steps=1_500_000,
                          eval_episodes=20)

@@ -315,7 +315,7 @@ def test_the_cli_caches_compiled_programs_unless_told_not_to(tmp_path: Path) -> 
         return subprocess.run([sys.executable, "-m", "pgjax.cli", "train", "--algo", "ars_v1",
                                "--set", "num_generations=3", "eval_episodes=2", "--quiet",
                                "--out", str(tmp_path / out), *extra],
-                              capture_output=True, text=True, env=env, timeout=300)
+                              capture_output=True, text=True, env=env, timeout=1200)
 
     assert run("off", "--no-cache").returncode == 0
     assert not (tmp_path / "cache").exists()

@@ -18,14 +18,19 @@ import pytest
 CHECK = Path(__file__).with_name("devices_check.py")
 
 
-@pytest.fixture(scope="module")
-def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    work = tmp_path_factory.mktemp("devices")
+def _check(work: Path, *args: str) -> dict[str, Any]:
     out = work / "results.json"
-    done = subprocess.run([sys.executable, str(CHECK), str(out), str(work)],
-                          capture_output=True, text=True, timeout=900)
+    # 560 s on a 2-core EPYC machine beside the other test worker: a wide margin for
+    # machines three times slower
+    done = subprocess.run([sys.executable, str(CHECK), str(out), str(work), *args],
+                          capture_output=True, text=True, timeout=3600)
     assert done.returncode == 0, done.stderr[-4000:]
     return json.loads(out.read_text())  # type: ignore[no-any-return]
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return _check(tmp_path_factory.mktemp("devices"))
 
 
 def test_four_devices_are_forced(results: dict[str, Any]) -> None:
@@ -68,8 +73,14 @@ def test_envs_axis_over_2_devices_agrees_with_one_device(results: dict[str, Any]
     # 128-step batches; measured 0.0 here, where the two partial sums round alike)
     assert results["envs_param_gap"] < 1e-4
     assert results["envs_return_gap"] < 1e-3
-    # a whole default run (500k steps): the same greedy return
-    assert results["envs_full_eval"][0] == results["envs_full_eval"][1] == 500.0
+
+
+@pytest.mark.slow  # two whole default runs (500k steps); the default set: 8 iterations above
+def test_a_whole_default_run_over_2_env_devices_solves_cartpole_as_on_one(
+        tmp_path: Path) -> None:
+    full = _check(tmp_path, "--full")
+    assert full["devices"] == 4
+    assert full["envs_full_eval"][0] == full["envs_full_eval"][1] == 500.0
 
 
 def test_a_sharded_checkpoint_resumes_on_one_device_as_on_four(results: dict[str, Any]

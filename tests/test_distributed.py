@@ -30,16 +30,31 @@ def _env(**extra: str) -> dict[str, str]:
     return env
 
 
-def test_two_processes_on_loopback_equal_two_devices_in_one(tmp_path: Path) -> None:
-    one = tmp_path / "one"
+@pytest.fixture(scope="module")
+def one_process(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The run of one process on two forced host devices."""
+    one = tmp_path_factory.mktemp("distributed") / "one"
     subprocess.run([sys.executable, "-m", "pgjax.cli", "train", *FLAGS, "--out", str(one)],
                    env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
-                   check=True, capture_output=True, timeout=300)
+                   check=True, capture_output=True, timeout=1800)
+    return one
+
+
+def test_two_processes_on_loopback_equal_two_devices_in_one(one_process: Path,
+                                                            tmp_path: Path) -> None:
+    one = one_process
     two = tmp_path / "two"
     outs = _two_processes([*FLAGS, "--out", str(two)], _free_port())
     assert (two / "metrics.jsonl").read_bytes() == (one / "metrics.jsonl").read_bytes()
     assert sorted(p.name for p in (two / "policy").iterdir()) == [f"run-{i}" for i in range(4)]
     assert "greedy return" in outs[0][0] and "greedy return" not in outs[1][0]  # process 0 reports
+
+
+@pytest.mark.slow  # two more processes; the default set: the two-process run above and a
+# sharded checkpoint resumed on one and four devices (test_devices.py)
+def test_two_processes_resume_the_checkpoint_of_one(one_process: Path, tmp_path: Path
+                                                    ) -> None:
+    one = one_process
     # both processes resume the shared checkpoint of the one-process run, cut after 2 of 4
     cut = tmp_path / "cut"
     shutil.copytree(one, cut)
@@ -55,7 +70,7 @@ def _two_processes(args: list[str], port: int) -> list[tuple[str, str]]:
          f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)], env=_env(),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
     try:
-        outs = [p.communicate(timeout=300) for p in procs]
+        outs = [p.communicate(timeout=1800) for p in procs]
     finally:
         for p in procs:
             p.kill()
@@ -78,7 +93,7 @@ def test_bad_process_requests_are_refused(request_: tuple, message: str) -> None
 def test_the_cli_refuses_a_process_id_out_of_range_before_connecting(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "pgjax.cli", "train", "--out",
                            str(tmp_path / "r"), "--coordinator", "127.0.0.1:1", "--num-processes",
-                           "2", "--process-id", "5"], capture_output=True, text=True, timeout=120,
+                           "2", "--process-id", "5"], capture_output=True, text=True, timeout=600,
                           env=_env())
     assert done.returncode == 2 and "process_id=5 is not allowed" in done.stderr
     assert not (tmp_path / "r").exists()

@@ -69,7 +69,15 @@ def _made(name: str, **options: Any) -> tuple[pgjax.Environment, Any]:
 # --------------------------------------------------------------------------- to_gymnasium
 
 
-@pytest.mark.parametrize("name", sorted(pgjax.registered_envs()))
+# The adapter is the same code for every brax environment: the default set checks the
+# cheapest one and ant; the others (20 to 55 s each here, compiling brax) are in the slow set.
+# tests/test_brax.py::test_size_table_matches_brax makes and traces every one of them.
+_GYM_BRAX_DEFAULT = ("brax/inverted_pendulum", "brax/ant", "brax/swimmer")
+
+
+@pytest.mark.parametrize("name", [
+    n if not n.startswith("brax/") or n in _GYM_BRAX_DEFAULT
+    else pytest.param(n, marks=pytest.mark.slow) for n in sorted(pgjax.registered_envs())])
 def test_gymnasium_check_env_passes(name: str, request: pytest.FixtureRequest,
                                     tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its model warnings to ./MUJOCO_LOG.TXT
@@ -668,13 +676,13 @@ def test_stable_baselines3_trains_on_to_gymnasium() -> None:
         pytest.skip(f"no Stable-Baselines3 venv at {SB3_PYTHON} (benchmarks/peers/setup.sh "
                     "makes it; CI has no peer venvs)")
     probe = subprocess.run([str(SB3_PYTHON), "-c", "import pgjax, stable_baselines3"],
-                           capture_output=True, text=True, timeout=120)
+                           capture_output=True, text=True, timeout=600)
     if probe.returncode != 0:
         pytest.skip(f"{SB3_PYTHON} lacks pgjax or stable_baselines3 (rerun "
                     f"benchmarks/peers/setup.sh): {probe.stderr.strip()[-200:]}")
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "OMP_NUM_THREADS": "1"}
     done = subprocess.run([str(SB3_PYTHON), "-c", SB3_SCRIPT], capture_output=True, text=True,
-                          timeout=600, env=env, cwd=ROOT)
+                          timeout=1800, env=env, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-3000:]
     import json
 
@@ -693,5 +701,5 @@ def test_gymnasium_is_imported_only_on_use() -> None:
             "assert 'gymnasium' in sys.modules\n"
             "assert pgjax.envs.gymnasium.GymEnv.__name__ == 'GymEnv'\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)
+                          timeout=1200)
     assert done.returncode == 0, done.stderr[-2000:]

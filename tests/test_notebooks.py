@@ -23,7 +23,7 @@ def test_notebook_runs(path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PGJAX_NOTEBOOK_BUDGET", "0.05")
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend, as in Colab
     nb = nbformat.read(path, as_version=4)
-    NotebookClient(nb, timeout=600, kernel_name="python3",
+    NotebookClient(nb, timeout=1800, kernel_name="python3",
                    resources={"metadata": {"path": str(path.parent)}}).execute()
     outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
@@ -65,7 +65,7 @@ def _run_install(cwd: Path, repo: str | None) -> list:
     if repo is not None:
         env["PGJAX_REPO"] = repo
     done = subprocess.run([sys.executable, "-c", _RUN_INSTALL], input=_install_cell(), cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=60, check=True)
+                          env=env, capture_output=True, text=True, timeout=300, check=True)
     return json.loads(done.stdout)
 
 

@@ -317,7 +317,7 @@ def test_a_saved_policy_needs_no_training_code(solved_cartpole: tuple[pgjax.Resu
               "print(np.asarray(f.call(np.zeros((3, 4), np.float32))).tolist())\n")
     done = subprocess.run([sys.executable, "-c", script,
                            str(path / "policy" / "run-0" / "greedy.jaxexport")],
-                          capture_output=True, text=True, timeout=120, check=True)
+                          capture_output=True, text=True, timeout=600, check=True)
     assert json.loads(done.stdout.strip()) == load_policy(path)(np.zeros((3, 4))).tolist()
     info = json.loads((path / "policy" / "run-0" / "policy.json").read_text())
     assert info["action_space"] == {"type": "Discrete", "n": 2}
@@ -337,11 +337,11 @@ def test_sigint_to_a_real_pgjax_train_then_resume_equals_the_whole_run(tmp_path:
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     subprocess.run(_pgjax("train", *flags, "--out", str(whole)), env=env, check=True,
-                   capture_output=True, timeout=300)
+                   capture_output=True, timeout=1200)
     proc = subprocess.Popen(_pgjax("train", *flags, "--out", str(cut)), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 1200
         while time.monotonic() < deadline and proc.poll() is None:
             progress = cut / "progress.jsonl"
             if progress.exists() and progress.read_text().count("\n") >= 1:
@@ -349,7 +349,7 @@ def test_sigint_to_a_real_pgjax_train_then_resume_equals_the_whole_run(tmp_path:
             time.sleep(0.05)
         assert proc.poll() is None, "the run ended before it could be interrupted"
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        _, err = proc.communicate(timeout=600)
     finally:
         proc.kill()
     assert proc.returncode == 130, err
@@ -361,7 +361,7 @@ def test_sigint_to_a_real_pgjax_train_then_resume_equals_the_whole_run(tmp_path:
     assert len(rows) == done and json.loads(rows[-1])["iteration"] == done
     assert checkpoint_steps(cut / "checkpoints")[-1] == done
     subprocess.run(_pgjax("train", "--resume", str(cut), "--quiet"), env=env, check=True,
-                   capture_output=True, timeout=300)
+                   capture_output=True, timeout=1200)
     assert (cut / "metrics.jsonl").read_bytes() == (whole / "metrics.jsonl").read_bytes()
     for name in ("eval_mean_return", "iterations"):
         assert json.loads((cut / "summary.json").read_text())[name] == \

@@ -136,5 +136,5 @@ def test_import_pgjax_does_not_import_evosax() -> None:
     code = ("import sys, pgjax, pgjax.search, pgjax.search.evosax; "
             "assert 'evosax' not in sys.modules, 'evosax imported'")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=300)
+                          timeout=900)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -72,6 +72,15 @@ def _tickers() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if t.name == callbacks._TICKER_NAME]
 
 
+def _wait_for(condition: Any, limit_s: float = 60.0) -> None:
+    """Wait until ``condition()`` holds: a busy machine may run the ticker late, never
+    fail a test for it (the limit only ends a test whose ticker never ticks)."""
+    deadline = time.monotonic() + limit_s
+    while not condition():
+        assert time.monotonic() < deadline, "the ticker did not tick"
+        time.sleep(0.02)
+
+
 # --------------------------------------------------------------------------- ProgressBar
 
 
@@ -80,7 +89,7 @@ def test_tty_compile_ticks_then_stops_and_reports_compile_time() -> None:
     bar = ProgressBar(stream)
     assert bar.mode == "tty"
     bar(COMPILE)
-    time.sleep(1.2)
+    _wait_for(lambda: len({w for w in stream.snapshot() if "compiling" in w}) >= 2)
     compiling = [w for w in stream.snapshot() if "compiling" in w]
     assert len(compiling) >= 2, compiling  # the first draw and at least one redraw
     assert len(set(compiling)) >= 2, compiling  # the elapsed time moved on
@@ -147,7 +156,7 @@ def test_close_and_garbage_collection_stop_the_ticker() -> None:
     (thread,) = _tickers()
     del forgotten
     gc.collect()
-    thread.join(timeout=2.0)
+    thread.join(timeout=60.0)
     assert not thread.is_alive()
 
 
@@ -174,7 +183,7 @@ def test_notebook_mode_updates_one_display_in_place() -> None:
     stream = FakeStream(tty=False)
     bar = ProgressBar(stream, mode="notebook", display_fn=display, tick_s=0.1)
     bar(COMPILE)
-    time.sleep(0.45)
+    _wait_for(lambda: sum("compiling" in s for h in display.handles for s in h.shown) >= 3)
     for it in (1, 2, 3):
         bar(_train(it))
     assert len(display.handles) == 1  # one display, updated: not one output per update
