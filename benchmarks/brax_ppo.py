@@ -67,10 +67,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
     },
 }
-# The smoke run: two updates, 8 evaluation episodes (128 x 1000 steps per evaluation were
-# about a fifth of its time here)
+# The smoke run: two updates, 8 evaluation episodes, on the spring backend, which both
+# systems compile faster than the generalized one (the script's path is the same)
 QUICK = {"num_timesteps": 2 * 64 * 4 * 5, "num_envs": 64, "batch_size": 64,
-         "num_minibatches": 4, "eval_every": 1, "eval_episodes": 8}
+         "num_minibatches": 4, "eval_every": 1, "eval_episodes": 8, "backend": "spring"}
 EVAL_EPISODES = 128
 EPISODE_LENGTH = 1000
 

@@ -454,7 +454,7 @@ def main() -> None:
     if checkout is not None:
         rows.extend(compare_rows(args.compare_ref, checkout.commit, cfg, runs["pgjax"],
                                  runs["ref"]))
-    for seeds in (1, 8, 64) if not args.quick else (1, 8):
+    for seeds in (1, 8, 64) if not args.quick else (8,):
         r = run_pgjax(cfg, seeds)
         # BatchedTrainer(num_runs=1) runs the one seed unbatched: vmap over one run is slower
         label = "1 seed, BatchedTrainer(num_runs=1)" if seeds == 1 else f"{seeds} seeds vmapped"

@@ -124,7 +124,11 @@ def main() -> None:
         steps = (4096 if args.quick else 200_000) if task == "CartPole-v1" else 51_200
         forced = max(args.forced, max(devices)) if args.forced else 0
         runs_batches: tuple[int | str, ...] = (1,) if args.quick else (1, "all")
-        for axis, batches in (("runs", runs_batches), ("envs", (1,))):
+        # the smoke run: the runs axis only (the envs axis is the same script path with
+        # another flag; tests/test_devices.py checks the envs axis itself)
+        axes = (("runs", runs_batches),) if args.quick else (("runs", runs_batches),
+                                                             ("envs", (1,)))
+        for axis, batches in axes:
             for run_batch in batches:
                 for n in devices:
                     row = one(task, axis, n, steps, forced, run_batch)

@@ -76,14 +76,8 @@ def main() -> None:
         out.write_text(json.dumps(full_runs()))
         return
     res: dict[str, object] = {"devices": len(jax.devices())}
-    # runs axis: 8 seeds over 4 devices against the same 8 seeds on one device
-    one = pgjax.train("CartPole-v1", "ppo", num_seeds=8, **SMALL)
-    four = pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=4, **SMALL)
-    res["runs_state_equal"] = leaves_equal(one.state, four.state)
-    res["runs_metrics_differ"] = metrics_equal(one, four)
-    res["runs_eval_equal"] = bool(np.array_equal(one.eval_returns, four.eval_returns))
-    res["runs_sharded"] = len(jax.tree.leaves(four.state)[0].sharding.device_set) \
-        if hasattr(jax.tree.leaves(four.state)[0], "sharding") else 0
+    # runs axis: 8 seeds over 4 devices against the same 8 seeds on one device (the wide
+    # configuration below, where a vmap over all of a device's runs once differed)
     sweep = {"learning_rate": [3e-4, 1e-3]}
     a = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, **SMALL)
     b = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=4, **SMALL)
@@ -97,6 +91,12 @@ def main() -> None:
             for n in (None, 2, 4)}
     res["wide_equal"] = [leaves_equal(wide[None].state, wide[n].state)
                          and not metrics_equal(wide[None], wide[n]) for n in (2, 4)]
+    one, four = wide[None], wide[4]
+    res["runs_state_equal"] = leaves_equal(one.state, four.state)
+    res["runs_metrics_differ"] = metrics_equal(one, four)
+    res["runs_eval_equal"] = bool(np.array_equal(one.eval_returns, four.eval_returns))
+    res["runs_sharded"] = len(jax.tree.leaves(four.state)[0].sharding.device_set) \
+        if hasattr(jax.tree.leaves(four.state)[0], "sharding") else 0
     res["run_batch_recorded"] = wide[None].config["run_batch"]
     # one run at a time: every run of a sweep is the run made alone, on 1 and 4 devices
     ones = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=n, run_batch=1, **WIDE)

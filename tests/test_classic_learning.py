@@ -1,5 +1,6 @@
-"""Learning on Pendulum-v1 with Gaussian policies: PPO solves it, A2C and REINFORCE with a
-baseline improve it well above a random policy (about -1,240 here)."""
+"""Learning on Pendulum-v1 with Gaussian policies: PPO solves it, A2C, TRPO and REINFORCE
+with a baseline improve it well above a random policy (about -1,240 here); the online
+actor-critic trains on it without a non-finite value."""
 
 from __future__ import annotations
 
@@ -44,7 +45,9 @@ def test_reinforce_with_baseline_improves_pendulum_well_above_random() -> None:
     assert np.all(per_seed >= start + 200), (start, per_seed)
 
 
-def test_trpo_improves_pendulum_and_online_actor_critic_runs_on_it() -> None:
+@pytest.mark.slow  # 55 s here; the default set: TRPO on CartPole (test_actor_critic.py) and
+# Gaussian policies learning Pendulum with PPO and REINFORCE
+def test_trpo_improves_pendulum() -> None:
     result = pgjax.train("Pendulum-v1", "trpo", num_seeds=2, total_steps=300_000,
                          eval_episodes=20)
     per_seed = np.asarray(result.eval_returns).mean(axis=1)
@@ -52,6 +55,9 @@ def test_trpo_improves_pendulum_and_online_actor_critic_runs_on_it() -> None:
     assert start < -1000
     # measured: -216 and -464 (from about -1,230)
     assert np.all(per_seed >= start + 400), (start, per_seed)
+
+
+def test_online_actor_critic_runs_on_pendulum() -> None:
     online = pgjax.train("Pendulum-v1", "actor_critic", total_steps=20_000, eval_episodes=4)
     finite = [np.all(np.isfinite(np.asarray(v)[-10:])) for k, v in online.metrics.items()
               if k not in ("episode_return", "episode_length")]

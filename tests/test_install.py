@@ -3,11 +3,12 @@ version string and the hints that name the distribution (pgjax-rl, not pgjax).""
 
 from __future__ import annotations
 
-import re
+import importlib.util
 import sys
 import tomllib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 import pytest
 from packaging.markers import default_environment
@@ -26,27 +27,25 @@ LOCK_COMMAND = ("uv pip compile pyproject.toml --universal --all-extras --fork-s
                 "-o constraints.txt")
 
 
+def _tool() -> Any:
+    """tools/check_latest.py, whose readers of pyproject and the lock the tests share."""
+    spec = importlib.util.spec_from_file_location("check_latest", ROOT / "tools" /
+                                                  "check_latest.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _requirements() -> list[Requirement]:
     """Every requirement pyproject names: the core dependencies and every extra's."""
-    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    lines = list(project["dependencies"])
-    for extra in project["optional-dependencies"].values():
-        lines += extra
-    return [Requirement(line) for line in lines]
+    return list(_tool().requirements())
 
 
 def _pins() -> dict[str, list[tuple[Version, str]]]:
     """The lock's pins: name -> [(version, marker text)] (several where it forks)."""
-    pins: dict[str, list[tuple[Version, str]]] = {}
-    for line in LOCK.read_text().splitlines():
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        match = re.fullmatch(r"([A-Za-z0-9_.\-]+)==([^\s;]+)\s*(?:;\s*(.*))?", line)
-        assert match, f"constraints.txt: {line!r} is not a pin (name==version[ ; marker])"
-        name, pinned, marker = match.groups()
-        pins.setdefault(canonicalize_name(name), []).append((Version(pinned), marker or ""))
-    return pins
+    return {name: [(Version(v), marker) for v, marker in found]
+            for name, found in _tool().lock_pins(LOCK).items()}
 
 
 def test_lock_pins_every_dependency_inside_pyproject_ranges() -> None:
@@ -62,6 +61,15 @@ def test_lock_pins_every_dependency_inside_pyproject_ranges() -> None:
     # brax's own dependencies are pinned too (a lock of every package, not only ours)
     for transitive in ("jaxlib", "mujoco-mjx", "scipy", "ml-collections", "etils"):
         assert transitive in pins, f"{transitive} (a dependency of a dependency) is not pinned"
+
+
+def test_lock_reader_refuses_a_line_that_is_not_a_pin(tmp_path: Path) -> None:
+    bad = tmp_path / "constraints.txt"
+    bad.write_text("# header\njax==0.10.2\nflax>=0.10\n")
+    with pytest.raises(ValueError, match="'flax>=0.10' is not a pin"):
+        _tool().lock_pins(bad)
+    bad.write_text("jax==0.10.2 ; python_version >= '3.11'\n")
+    assert _tool().lock_pins(bad) == {"jax": [("0.10.2", "python_version >= '3.11'")]}
 
 
 def test_lock_is_one_version_set_with_its_regenerating_command() -> None:

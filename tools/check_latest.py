@@ -18,32 +18,46 @@ import time
 import tomllib
 from importlib.metadata import PackageNotFoundError, distributions, version
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _lock() -> dict[str, str]:
-    pins = {}
-    for line in (ROOT / "constraints.txt").read_text().splitlines():
-        match = re.match(r"([A-Za-z0-9_.\-]+)==([^\s;]+)", line.strip())
-        if match:
-            pins[_canonical(match.group(1))] = match.group(2)
+def lock_pins(path: Path = ROOT / "constraints.txt") -> dict[str, list[tuple[str, str]]]:
+    """The lock's pins: canonical name -> [(version, marker text or "")], several where
+    the lock forks by platform or Python.
+
+    Raises:
+        ValueError: for a line that is neither a comment nor ``name==version[ ; marker]``.
+    """
+    pins: dict[str, list[tuple[str, str]]] = {}
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        match = re.fullmatch(r"([A-Za-z0-9_.\-]+)==([^\s;]+)\s*(?:;\s*(.*))?", line)
+        if match is None:
+            raise ValueError(f"{path.name}: {line!r} is not a pin (name==version[ ; marker])")
+        name, pinned, marker = match.groups()
+        pins.setdefault(canonical(name), []).append((pinned, marker or ""))
     return pins
 
 
-def _canonical(name: str) -> str:
+def canonical(name: str) -> str:
+    """A distribution name in its canonical form (PEP 503)."""
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def _ranges() -> dict[str, object]:
-    """pyproject's range of every package it names (the core and every extra)."""
+def requirements() -> list[Any]:
+    """Every requirement pyproject names (``packaging`` Requirements): the core dependencies
+    and every extra's."""
     from packaging.requirements import Requirement
 
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     lines = list(project["dependencies"])
     for extra in project["optional-dependencies"].values():
         lines += extra
-    return {_canonical(Requirement(line).name): Requirement(line).specifier for line in lines}
+    return [Requirement(line) for line in lines]
 
 
 def _newest_release(name: str) -> str | None:
@@ -59,9 +73,10 @@ def report() -> int:
     dependencies whose newest release lies outside pyproject's range."""
     from packaging.version import Version
 
-    pins = _lock()
-    installed = {_canonical(d.metadata["Name"]): d.version for d in distributions()}
-    differ = sorted((n, pins[n], v) for n, v in installed.items() if n in pins and pins[n] != v)
+    pins = {name: {v for v, _ in found} for name, found in lock_pins().items()}
+    installed = {canonical(d.metadata["Name"]): d.version for d in distributions()}
+    differ = sorted((n, ",".join(sorted(pins[n])), v) for n, v in installed.items()
+                    if n in pins and v not in pins[n])
     print(f"check_latest: {len(differ)} installed package(s) differ from constraints.txt:")
     for name, pinned, found in differ:
         print(f"  {name:28s} lock {pinned:14s} here {found}")
@@ -69,9 +84,10 @@ def report() -> int:
     if missing:
         print(f"  (pinned but not installed here, other extras or platforms: {len(missing)})")
     held = []
-    for name, allowed in sorted(_ranges().items()):
+    ranges = {canonical(r.name): r.specifier for r in requirements()}
+    for name, allowed in sorted(ranges.items()):
         newest = _newest_release(name)
-        if newest is not None and Version(newest) not in allowed:  # type: ignore[operator]
+        if newest is not None and Version(newest) not in allowed:
             held.append((name, newest, str(allowed)))
     print(f"check_latest: {len(held)} newer release(s) held back by pyproject's ranges:")
     for name, newest, allowed in held:
