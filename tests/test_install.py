@@ -3,6 +3,7 @@ version string and the hints that name the distribution (pgjax-rl, not pgjax).""
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import sys
 import tomllib
@@ -27,6 +28,7 @@ LOCK_COMMAND = ("uv pip compile pyproject.toml --universal --all-extras --fork-s
                 "-o constraints.txt")
 
 
+@functools.cache
 def _tool() -> Any:
     """tools/check_latest.py, whose readers of pyproject and the lock the tests share."""
     spec = importlib.util.spec_from_file_location("check_latest", ROOT / "tools" /

@@ -20,6 +20,8 @@ from importlib.metadata import PackageNotFoundError, distributions, version
 from pathlib import Path
 from typing import Any
 
+from packaging.utils import canonicalize_name
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -39,13 +41,8 @@ def lock_pins(path: Path = ROOT / "constraints.txt") -> dict[str, list[tuple[str
         if match is None:
             raise ValueError(f"{path.name}: {line!r} is not a pin (name==version[ ; marker])")
         name, pinned, marker = match.groups()
-        pins.setdefault(canonical(name), []).append((pinned, marker or ""))
+        pins.setdefault(canonicalize_name(name), []).append((pinned, marker or ""))
     return pins
-
-
-def canonical(name: str) -> str:
-    """A distribution name in its canonical form (PEP 503)."""
-    return re.sub(r"[-_.]+", "-", name).lower()
 
 
 def requirements() -> list[Any]:
@@ -74,7 +71,7 @@ def report() -> int:
     from packaging.version import Version
 
     pins = {name: {v for v, _ in found} for name, found in lock_pins().items()}
-    installed = {canonical(d.metadata["Name"]): d.version for d in distributions()}
+    installed = {canonicalize_name(d.metadata["Name"]): d.version for d in distributions()}
     differ = sorted((n, ",".join(sorted(pins[n])), v) for n, v in installed.items()
                     if n in pins and v not in pins[n])
     print(f"check_latest: {len(differ)} installed package(s) differ from constraints.txt:")
@@ -84,7 +81,7 @@ def report() -> int:
     if missing:
         print(f"  (pinned but not installed here, other extras or platforms: {len(missing)})")
     held = []
-    ranges = {canonical(r.name): r.specifier for r in requirements()}
+    ranges = {canonicalize_name(r.name): r.specifier for r in requirements()}
     for name, allowed in sorted(ranges.items()):
         newest = _newest_release(name)
         if newest is not None and Version(newest) not in allowed:

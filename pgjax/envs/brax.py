@@ -160,11 +160,11 @@ def install_problem(
     if not outside:
         return None
     why = "; ".join(KNOWN_BREAKS.get(n, f"{n} {versions[n]} is untested") for n in outside)
-    fix = " ".join(f'"{n}{ranges[n]}"' for n in outside)
+    needed = [f"{n}{ranges[n]}" for n in outside]
+    fix = " ".join(f'"{r}"' for r in needed)
     installed = ", ".join(f"{n} {versions[n]}" for n in INSTALL_PACKAGES if versions.get(n))
     return (f"brax environments cannot be built with {installed} "
-            f"(pgjax needs {', '.join(f'{n}{ranges[n]}' for n in outside)}: {why}); "
-            f"fix: pip install {fix}")
+            f"(pgjax needs {', '.join(needed)}: {why}); fix: pip install {fix}")
 
 
 def check_install() -> None:
