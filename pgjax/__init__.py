@@ -4,7 +4,18 @@ Public names only; see the README for a tour. ``pgjax.train`` is the one-call en
 point; ``pgjax.make_trainer`` gives the pure function underneath.
 """
 
-from pgjax import callbacks, estimators, exact, loggers, returns, rollout, runs, search, writers
+from pgjax import (
+    callbacks,
+    estimators,
+    exact,
+    loggers,
+    returns,
+    rollout,
+    runs,
+    search,
+    startup,
+    writers,
+)
 from pgjax.algos import (
     AlgoSpec,
     ReinforceConfig,
@@ -49,6 +60,8 @@ from pgjax.trainer import (
     TrainOutput,
 )
 from pgjax.types import EpisodeInfo, Learner, RunShape, TimeStep, Transition
+
+startup.configure()  # JAX's straight-line threefry on the CPU, before any pgjax program
 
 
 def _installed_version() -> str:

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pgjax.api import DEFAULT_ALGO, DEFAULT_ENV, RUN_KEYS
+from pgjax.startup import threefry_choice
 from pgjax.types import DependencyError
 
 if TYPE_CHECKING:
@@ -822,6 +823,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        threefry_choice()  # import pgjax only warned about a bad value
         return int(args.fn(args))
     except (ValueError, DependencyError) as exc:
         print(f"pgjax: error: {exc}", file=sys.stderr)

@@ -325,8 +325,14 @@ def test_the_cli_caches_compiled_programs_unless_told_not_to(tmp_path: Path) -> 
     assert entries  # the first run stored its compiled programs
     second = run("b")
     assert second.returncode == 0, second.stderr
-    # the second run found every program in the cache: nothing new was stored
-    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == entries
+    # the second run found the run's programs in the cache: none of them was stored again
+    # (a small one near the 0.1 s threshold may be stored by whichever run compiled it
+    # slower, on a loaded machine)
+    programs = ("jit_init-", "jit_run_flat-", "jit_finish-", "jit_one-")
+    stored = {p for p in entries if p.startswith(programs)}
+    assert len(stored) == len(programs)
+    assert {p.name for p in (tmp_path / "cache").iterdir()
+            if p.name.startswith(programs)} == stored
     assert (tmp_path / "a" / "metrics.jsonl").read_bytes() == \
         (tmp_path / "b" / "metrics.jsonl").read_bytes() == \
         (tmp_path / "off" / "metrics.jsonl").read_bytes()
