@@ -67,10 +67,12 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
     },
 }
-# The smoke run: two updates, 8 evaluation episodes, on the spring backend, which both
-# systems compile faster than the generalized one (the script's path is the same)
+# The smoke run: two updates, 8 evaluation episodes of at most 100 steps, on the spring
+# backend, which both systems compile faster than the generalized one (the script's path
+# is the same)
 QUICK = {"num_timesteps": 2 * 64 * 4 * 5, "num_envs": 64, "batch_size": 64,
-         "num_minibatches": 4, "eval_every": 1, "eval_episodes": 8, "backend": "spring"}
+         "num_minibatches": 4, "eval_every": 1, "eval_episodes": 8, "backend": "spring",
+         "episode_length": 100}
 EVAL_EPISODES = 128
 EPISODE_LENGTH = 1000
 
@@ -105,15 +107,17 @@ def pgjax_settings(cfg: dict) -> dict:
         "reward_scale": cfg["reward_scaling"], "normalize_observations": True,
         "normalize_advantages": True,
         "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
-        "eval_deterministic": False, "eval_max_steps": EPISODE_LENGTH, **BRAX_NETWORKS,
+        "eval_deterministic": False,
+        "eval_max_steps": cfg.get("episode_length", EPISODE_LENGTH), **BRAX_NETWORKS,
     }
 
 
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
-    trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", {"backend": cfg["backend"]},
-                                     **pgjax_settings(cfg))
+    options = {"backend": cfg["backend"], "max_steps": cfg.get("episode_length",
+                                                              EPISODE_LENGTH)}
+    trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
     key = jax.random.key(seed)
     t0 = time.perf_counter()
     init = jax.jit(trainer.init).lower(key, hp).compile()
@@ -172,7 +176,7 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
         ppo.train(
             environment=env, num_timesteps=num_updates(cfg) * steps_per_update(cfg),
             num_evals=num_updates(cfg) // cfg["eval_every"] + 1,
-            episode_length=EPISODE_LENGTH,
+            episode_length=cfg.get("episode_length", EPISODE_LENGTH),
             num_envs=cfg["num_envs"], batch_size=cfg["batch_size"],
             num_minibatches=cfg["num_minibatches"],
             num_updates_per_batch=cfg["num_updates_per_batch"],

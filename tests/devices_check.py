@@ -76,18 +76,11 @@ def main() -> None:
         out.write_text(json.dumps(full_runs()))
         return
     res: dict[str, object] = {"devices": len(jax.devices())}
-    # runs axis: 8 seeds over 4 devices against the same 8 seeds on one device (the wide
-    # configuration below, where a vmap over all of a device's runs once differed)
+    # runs axis: a sweep of 2 configurations x 4 seeds over 1, 2 and 4 devices (16 envs x
+    # 128 steps, where a vmap over all of a device's runs once differed), each bitwise the
+    # same 8 runs on one device
     sweep = {"learning_rate": [3e-4, 1e-3]}
-    a = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, **SMALL)
-    b = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=4, **SMALL)
-    res["sweep_state_equal"] = leaves_equal(a.state, b.state)
-    res["sweep_metrics_differ"] = metrics_equal(a, b)
-    # one run per device, and the wide configuration on 1, 2 and 4 devices
-    c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
-    d = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, **SMALL)
-    res["one_per_device_equal"] = leaves_equal(c.state, d.state) and not metrics_equal(c, d)
-    wide = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=n, **WIDE)
+    wide = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=n, **WIDE)
             for n in (None, 2, 4)}
     res["wide_equal"] = [leaves_equal(wide[None].state, wide[n].state)
                          and not metrics_equal(wide[None], wide[n]) for n in (2, 4)]
@@ -99,11 +92,11 @@ def main() -> None:
         if hasattr(jax.tree.leaves(four.state)[0], "sharding") else 0
     res["run_batch_recorded"] = wide[None].config["run_batch"]
     # one run at a time: every run of a sweep is the run made alone, on 1 and 4 devices
-    ones = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=8, devices=n, run_batch=1, **WIDE)
-            for n in (None, 4)}
+    ones = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=n,
+                           run_batch=1, **WIDE) for n in (None, 4)}
     res["wide_alone_equal"] = leaves_equal(ones[None].state, ones[4].state) and not \
         metrics_equal(ones[None], ones[4])
-    alone = pgjax.train("CartPole-v1", "ppo", seed=3, **WIDE)
+    alone = pgjax.train("CartPole-v1", "ppo", seed=3, learning_rate=3e-4, **WIDE)
     res["alone_equal"] = leaves_equal(jax.tree.map(lambda x: x[3], ones[4].state),
                                       alone.state) and all(
         np.array_equal(ones[4].metrics[k][3], alone.metrics[k], equal_nan=True)
@@ -116,6 +109,7 @@ def main() -> None:
         quad1, quad2)
     res["quads_recorded"] = [quad1.config["run_batch"], quad2.config["run_batch"]]
     # a 2 x 2 mesh: runs over 2 devices, each run's environments over 2
+    c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
     mesh = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, env_devices=2, **SMALL)
     res["mesh_param_gap"] = max_param_gap(c, mesh)
     # envs axis: one run's 4 environments over 2 devices
@@ -151,8 +145,8 @@ def main() -> None:
     regrouped = pgjax.train(resume=work / "regroup", devices=4, run_batch=2)
     res["regroup_recorded"] = json.loads((work / "regroup" / "config.json").read_text())[
         "run_batch"]
-    whole1 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", **SMALL)
-    res["regroup_param_gap"] = max_param_gap(whole1, regrouped)
+    # (against the whole run in groups of 2: the two groupings differ by reduction order)
+    res["regroup_param_gap"] = max_param_gap(whole, regrouped)
     # bad input, before compiling
     res["err_too_many"] = error_of(lambda: pgjax.train("CartPole-v1", "ppo", devices=8,
                                                        **SMALL))

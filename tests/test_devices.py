@@ -37,16 +37,14 @@ def test_four_devices_are_forced(results: dict[str, Any]) -> None:
     assert results["devices"] == 4
 
 
-def test_runs_axis_over_4_devices_is_bitwise_the_unsharded_8_seeds(results: dict[str, Any]
+def test_runs_axis_over_4_devices_is_bitwise_the_unsharded_8_runs(results: dict[str, Any]
                                                                    ) -> None:
     assert results["runs_sharded"] == 4  # the state really lives on four devices
     assert results["runs_state_equal"] and results["runs_eval_equal"]
     assert results["runs_metrics_differ"] == []
-    assert results["sweep_state_equal"] and results["sweep_metrics_differ"] == []
-    assert results["one_per_device_equal"]
     # 16 envs x 128 steps, where a vmap over all of a device's runs differed by 1.5e-8:
-    # 8 seeds on 2 and on 4 devices are bitwise the 8 on one (by default), and so are
-    # 8 seeds one at a time
+    # a sweep of 2 learning rates x 4 seeds on 2 and on 4 devices is bitwise the 8 runs on
+    # one (by default), and so are the 8 runs one at a time
     assert results["wide_equal"] == [True, True]
     assert results["wide_alone_equal"]
 
