@@ -7,8 +7,12 @@ adds about 0.4-0.8 s of XLA compile time (a CartPole PPO run has dozens: paramet
 action sampling, minibatch permutations, resets) and runs about 3x slower than the
 straight-line code (1M draws: 55 ms against 15 ms on a 2-core EPYC). pgjax registers JAX's own
 straight-line lowering for the CPU too. The two compute the same hash, so every random
-number is bitwise what it was; only compile time and speed change. It applies to the whole
-process (the user's own jitted code too), and only to programs lowered after the import.
+number is bitwise what it was (tested draw by draw); a whole program can still round
+differently in its last bits, because XLA optimises the code around the draws otherwise
+(measured: the first update of run 0 of a 3-seed vmapped Pendulum PPO run changed, and
+there it now equals the same run made alone; single-seed CartPole PPO is bitwise
+unchanged). It applies to the whole process (the user's own jitted code too), and only to
+programs lowered after the import.
 
 Opt out with ``PGJAX_THREEFRY=rolled`` in the environment (``unrolled``, the default, keeps
 it); if a JAX release moves the pieces this uses, nothing is changed and ``threefry_lowering``
