@@ -77,6 +77,11 @@ EVAL_EPISODES = 128
 EPISODE_LENGTH = 1000
 
 
+def episode_length(cfg: dict) -> int:
+    """The time limit of training and evaluation episodes, on both systems."""
+    return int(cfg.get("episode_length", EPISODE_LENGTH))
+
+
 def steps_per_update(cfg: dict) -> int:
     return cfg["batch_size"] * cfg["num_minibatches"] * cfg["unroll_length"]
 
@@ -108,15 +113,14 @@ def pgjax_settings(cfg: dict) -> dict:
         "normalize_advantages": True,
         "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
         "eval_deterministic": False,
-        "eval_max_steps": cfg.get("episode_length", EPISODE_LENGTH), **BRAX_NETWORKS,
+        "eval_max_steps": episode_length(cfg), **BRAX_NETWORKS,
     }
 
 
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
-    options = {"backend": cfg["backend"], "max_steps": cfg.get("episode_length",
-                                                              EPISODE_LENGTH)}
+    options = {"backend": cfg["backend"], "max_steps": episode_length(cfg)}
     trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
     key = jax.random.key(seed)
     t0 = time.perf_counter()
@@ -176,7 +180,7 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
         ppo.train(
             environment=env, num_timesteps=num_updates(cfg) * steps_per_update(cfg),
             num_evals=num_updates(cfg) // cfg["eval_every"] + 1,
-            episode_length=cfg.get("episode_length", EPISODE_LENGTH),
+            episode_length=episode_length(cfg),
             num_envs=cfg["num_envs"], batch_size=cfg["batch_size"],
             num_minibatches=cfg["num_minibatches"],
             num_updates_per_batch=cfg["num_updates_per_batch"],

@@ -41,7 +41,7 @@ def _tool() -> Any:
 
 def _requirements() -> list[Requirement]:
     """Every requirement pyproject names: the core dependencies and every extra's."""
-    return list(_tool().requirements())
+    return _tool().requirements()
 
 
 def _pins() -> dict[str, list[tuple[Version, str]]]:

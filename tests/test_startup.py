@@ -13,7 +13,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import pgjax
 from pgjax import startup
 from pgjax.cli import main
 
@@ -43,7 +42,7 @@ def _draws(threefry: str) -> dict:
 
 
 def test_the_cpu_lowering_is_straight_line_code() -> None:
-    assert pgjax.startup.threefry_lowering() == "unrolled"
+    assert startup.threefry_lowering() == "unrolled"
     text = jax.jit(lambda k: jax.random.bits(k, (16,))).lower(jax.random.key(0)).as_text()
     assert "threefry2x32" in text and "stablehlo.while" not in text
 
