@@ -1,0 +1,41 @@
+"""Every user-visible output of a fixed set of runs equals the recorded one, to the bit
+(``tests/golden_cases.py``): metrics, final parameters, evaluation returns, run-folder files
+and saved policies' actions. The resume case resumes a folder written by the recording
+commit, so old run folders keep resuming.
+
+The bits are those of the machine and JAX release that recorded them; elsewhere the names,
+shapes and dtypes are checked and the values skipped (with the reason). All cases:
+``python -m pytest -n 2 -m "slow or not slow" tests/test_golden.py``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import golden_cases as g
+import numpy as np
+import pytest
+
+CASES = [name if name in g.DEFAULT_SET else pytest.param(name, marks=pytest.mark.slow)
+         for name in g.CASES]
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
+        a, b, equal_nan=a.dtype.kind in "fc")
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_golden(name: str) -> None:
+    with np.load(g.GOLDEN / f"{name}.npz") as data:
+        want = dict(data)
+    got = g.run_case(name)
+    assert sorted(got) == sorted(want), "the outputs' names changed"
+    for key in want:
+        assert (got[key].dtype, got[key].shape) == (want[key].dtype, want[key].shape), key
+    recorded = json.loads((g.GOLDEN / "fingerprint.json").read_text())
+    if recorded != g.fingerprint():
+        pytest.skip(f"golden bits were recorded on {recorded}, this is {g.fingerprint()}: "
+                    "names, shapes and dtypes checked")
+    differ = [key for key in want if not _same(got[key], want[key])]
+    assert not differ, f"{name}: {len(differ)} output(s) differ from the recording: {differ}"
