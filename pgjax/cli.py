@@ -18,18 +18,15 @@ from __future__ import annotations
 import argparse
 import ast
 import importlib
-import json
-import math
 import os
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from pgjax.api import DEFAULT_ALGO, DEFAULT_ENV, RUN_KEYS
+from pgjax.spec import DEFAULT_ALGO, DEFAULT_ENV
 from pgjax.startup import threefry_choice
 from pgjax.types import DependencyError
 
@@ -144,96 +141,6 @@ def enable_compile_cache() -> Path | None:
     return path
 
 
-@dataclass
-class RunFile:
-    """What a ``--config`` file holds: the run's keys and the algorithm's settings."""
-
-    env: str | None = None
-    algo: str | None = None
-    seed: int = 0
-    num_seeds: int = 1
-    sweep: dict[str, list[float]] = field(default_factory=dict)
-    env_options: dict[str, Any] = field(default_factory=dict)
-    settings: dict[str, Any] = field(default_factory=dict)
-    run_batch: int | str | None = None
-
-
-def load_config_file(path: str) -> RunFile:
-    """Read a TOML (``.toml``) or JSON file of run settings: the keys of ``pgjax.train``
-    (``env``, ``algo``, ``seed``, ``num_seeds``, ``sweep``, ``env_options``,
-    ``run_batch``) and the
-    algorithm's settings at the top level, as a run's ``config.json`` has them.
-
-    Raises:
-        ValueError: for a missing or unreadable file, or a run key of the wrong type (the
-            settings are checked against the algorithm by ``check_file_settings``).
-    """
-    source = Path(path)
-    if not source.is_file():
-        raise ValueError(f"--config {path!r}: no such file")
-    try:
-        if source.suffix.lower() == ".toml":
-            import tomllib
-
-            data = tomllib.loads(source.read_text())
-        else:
-            data = json.loads(source.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"--config {path!r} cannot be read: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ValueError(f"--config {path!r} must hold a table of settings, not "
-                         f"{type(data).__name__}")
-    out = RunFile()
-    for key in ("env", "algo"):
-        value = data.get(key)
-        if value is not None and not isinstance(value, str):
-            raise ValueError(f"--config {path!r}: {key}={value!r} is not allowed: a name")
-        setattr(out, key, value)
-    for key, least in (("seed", 0), ("num_seeds", 1)):
-        value = data.get(key, getattr(out, key))
-        if isinstance(value, bool) or not isinstance(value, int) or value < least:
-            raise ValueError(f"--config {path!r}: {key}={value!r} is not allowed: an "
-                             f"integer of at least {least}")
-        setattr(out, key, value)
-    sweep = data.get("sweep") or {}
-    if not isinstance(sweep, dict) or not all(
-            isinstance(v, list) and v and all(isinstance(x, int | float) and
-                                              not isinstance(x, bool) for x in v)
-            for v in sweep.values()):
-        raise ValueError(f"--config {path!r}: sweep={sweep!r} is not allowed: a table of "
-                         "setting = [numbers]")
-    out.sweep = {str(k): [float(x) for x in v] for k, v in sweep.items()}
-    env_options = data.get("env_options") or {}
-    if not isinstance(env_options, dict):
-        raise ValueError(f"--config {path!r}: env_options={env_options!r} is not allowed: a "
-                         "table of environment options")
-    out.env_options = dict(env_options)
-    run_batch = data.get("run_batch")
-    if run_batch is not None and run_batch != "all" and (
-            isinstance(run_batch, bool) or not isinstance(run_batch, int) or run_batch < 1):
-        raise ValueError(f"--config {path!r}: run_batch={run_batch!r} is not allowed: a "
-                         "positive integer or 'all'")
-    out.run_batch = run_batch
-    out.settings = {k: v for k, v in data.items() if k not in RUN_KEYS}
-    return out
-
-
-def check_file_settings(path: str, settings: dict[str, Any], algo: Any, algo_name: str
-                        ) -> None:
-    """``ValueError`` naming the allowed keys for a file key that is neither a run key nor
-    a setting of ``algo`` (values are checked by the settings' own rules when built)."""
-    from pgjax.envs.registry import close_match
-
-    declared = algo.settings()
-    unknown = [k for k in settings if k not in declared]
-    if unknown:
-        allowed = sorted([*RUN_KEYS, *declared])
-        hints = [f"{k!r}" + (f" (did you mean {close_match(k, allowed)!r}?)"
-                             if close_match(k, allowed) else "") for k in unknown]
-        raise ValueError(f"--config {path!r}: unknown key(s) {', '.join(hints)} for "
-                         f"{algo_name}; allowed: {', '.join(allowed)}")
-
-
 def load_plugins() -> list[str]:
     """Import the modules of the ``pgjax.envs`` entry-point group (packages that register
     their environments when imported); returns their names."""
@@ -263,21 +170,6 @@ def import_modules(names: Sequence[str]) -> None:
             raise ValueError(f"--import {name!r} failed: {type(exc).__name__}: {exc}") from exc
 
 
-def _recent_mean(curves: np.ndarray, count: int = 10) -> float | None:
-    """Mean over runs of the last ``count`` finite values of each curve ``[..., iters]``.
-
-    Iterations in which no episode ended are NaN (long episodes leave many); runs without
-    any finished episode are left out, and ``None`` comes back only if no run has one.
-    """
-    rows = curves.reshape(-1, curves.shape[-1])
-    means = [row[np.isfinite(row)][-count:].mean() for row in rows if np.isfinite(row).any()]
-    return float(np.mean(means)) if means else None
-
-
-def _mean(x: np.ndarray) -> float | None:
-    return float(np.mean(x)) if x.size else None
-
-
 def _count_or_all(flag: str, text: str | None) -> int | str | None:
     """``--devices`` / ``--run-batch``: ``all`` or a positive integer (``None``: not given;
     the value is checked against the run later)."""
@@ -288,47 +180,66 @@ def _count_or_all(flag: str, text: str | None) -> int | str | None:
     return int(text)
 
 
-def make_loggers(args: argparse.Namespace, out: Path, config: dict[str, Any], num_runs: int
-                 ) -> list[Any]:
-    """``--tensorboard`` (event files in ``out/tensorboard/run-<i>``) and ``--wandb``
-    (one W&B run per seed; ``WANDB_MODE=offline`` logs without a network)."""
-    from pgjax.loggers import TensorBoardLogger, WandbLogger
-
-    loggers: list[Any] = []
-    if args.tensorboard:
-        loggers.append(TensorBoardLogger(out / "tensorboard", num_runs))
-    if args.wandb:
-        loggers.append(WandbLogger(project=args.wandb_project, run_name=out.name,
-                                   config=config, dir=out, num_runs=num_runs))
-    return loggers
-
-
-def _resume_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The run a ``--resume`` continues: its recorded settings, after refusing flags that
-    would change them (``--env``, ``--algo``, ``--seeds``, ``--seed`` must match)."""
-    from pgjax.api import resume_settings
-
-    changes = [flag for flag, value in (("--config", args.config), ("--set", args.set),
-                                        ("--sweep", args.sweep), ("--env-set", args.env_set),
-                                        ("--steps", args.steps), ("--out", args.out))
-               if value]
-    if changes:
-        raise ValueError(f"--resume {args.resume!r} continues a run with its own settings; "
-                         f"{', '.join(changes)} cannot be given with it")
-    return resume_settings(args.resume, args.env, args.algo, args.seed, args.seeds, None,
-                           None, {})
+def _flag_checks(args: argparse.Namespace) -> None:
+    """What argparse cannot say of the flags (the spec checks the values again)."""
+    if args.resume:
+        changes = [flag for flag, value in (
+            ("--config", args.config), ("--set", args.set), ("--sweep", args.sweep),
+            ("--env-set", args.env_set), ("--steps", args.steps), ("--out", args.out))
+            if value]
+        if changes:
+            raise ValueError(f"--resume {args.resume!r} continues a run with its own "
+                             f"settings; {', '.join(changes)} cannot be given with it")
+    for flag, value, least in (("--seeds", args.seeds, 1), ("--seed", args.seed, 0),
+                               ("--checkpoint-every", args.checkpoint_every, 1),
+                               ("--keep-checkpoints", args.keep_checkpoints, 1)):
+        if value is not None and value < least:
+            raise ValueError(f"{flag}={value} must be at least {least}")
 
 
-def cmd_train(args: argparse.Namespace) -> int:
+def run_spec(args: argparse.Namespace) -> Any:
+    """The ``RunSpec`` of ``pgjax train``'s flags: a ``--config`` file (or the run a
+    ``--resume`` continues) with the flags over it."""
     import pgjax
-    from pgjax import distributed
-    from pgjax.api import run_config
-    from pgjax.callbacks import ProgressBar
-    from pgjax.runs import TrainingInterrupted, check_run_dir, prepare_run_dir
-    from pgjax.trainer import NonFiniteError
-    from pgjax.writers import plot_training_run, unique_run_dir, write_json
+    from pgjax.planner import resumed_spec
+    from pgjax.spec import RunSpec, read_spec_file
 
-    # Everything is parsed and checked before anything is compiled or written.
+    _flag_checks(args)
+    options = dict(
+        devices=_count_or_all("--devices", args.devices), env_devices=args.env_devices,
+        run_batch=_count_or_all("--run-batch", args.run_batch),
+        checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
+        loggers=tuple(name for name in ("tensorboard", "wandb") if getattr(args, name)),
+        wandb_project=args.wandb_project)
+    if args.resume:
+        given = {"env": args.env, "algo": args.algo, "seed": args.seed,
+                 "num_seeds": args.seeds}
+        return resumed_spec(args.resume, given, **options)
+    base = read_spec_file(args.config) if args.config else RunSpec()
+    algo_name = args.algo or base.algo
+    algo = pgjax.get_algo(algo_name)
+    settings = {**base.settings, **parse_settings(args.set or [], algo, algo_name)}
+    if args.steps is not None:
+        from pgjax.settings import parse_text
+
+        if "total_steps" not in algo.settings():
+            raise ValueError(f"--steps={args.steps} is not allowed for {algo_name}, a "
+                             "gradient-free method: its budget is --set num_generations=N")
+        settings["total_steps"] = parse_text(algo.settings()["total_steps"], args.steps)
+    return base.replace(
+        env=args.env or base.env, algo=algo_name, settings=settings,
+        env_options={**base.env_options, **parse_env_options(args.env_set or [])},
+        seed=base.seed if args.seed is None else args.seed,
+        num_seeds=base.num_seeds if args.seeds is None else args.seeds,
+        sweep={**base.sweep, **parse_sweeps(args.sweep or [])},
+        out=args.out, overwrite=args.overwrite,
+        **{**options, "run_batch": options["run_batch"] or base.run_batch})
+
+
+def _start_processes(args: argparse.Namespace) -> None:
+    """Join several processes (``--coordinator`` or ``PGJAX_COORDINATOR``), if asked."""
+    from pgjax import distributed
+
     request = distributed.request_from_environment()
     if args.coordinator is not None or args.num_processes is not None \
             or args.process_id is not None:
@@ -339,6 +250,56 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ValueError("several processes need one run folder: give --out (or "
                              "--resume) on every process")
         distributed.initialize(*request)
+
+
+def _print_result(result: Any, spec: Any) -> None:
+    """The lines ``pgjax train`` ends with: each configuration's evaluation, the times."""
+    summary = result.summary
+    assert summary is not None
+    headline = summary["eval_mode"]
+    other = "greedy" if headline == "stochastic" else "stochastic"
+    eval_n = summary["eval_episodes"]
+    best = summary["best_config"]
+    for c in summary["configs"]:
+        mark = " <- best" if best is not None and c["label"] == best["label"] else ""
+        if eval_n == 0:
+            print(f"{c['label']}: no evaluation (eval_episodes=0)")
+            continue
+        print(f"{c['label']}: {headline} return {c['eval_mean']:.1f} +- "
+              f"{c['eval_std'] or 0.0:.1f} over {spec.num_seeds} seed(s) (per seed "
+              f"{np.round(c['eval_per_seed'], 1).tolist()}); {other} return "
+              f"{c[f'{other}_eval_mean']:.1f}{mark}")
+
+
+def _plot_run(result: Any, out: Path) -> None:
+    """``out/learning_curve.png``: the training returns and the final evaluation."""
+    from pgjax.runs import config_labels
+    from pgjax.writers import plot_training_run
+
+    summary = result.summary
+    assert summary is not None
+    head = result.eval_returns.reshape(result.num_runs, -1)
+    per_run = head.mean(axis=-1) if head.size else None
+    labels = config_labels(result.combos, result.config["algo"])
+    x = np.atleast_2d(result.metrics["env_steps"]).mean(axis=0)
+    curves = np.atleast_2d(result.metrics["episode_return"])
+    plot_training_run(out / "learning_curve.png", x, curves, labels,
+                      result.config["num_seeds"], eval_returns=per_run,
+                      eval_label=f"{summary['eval_mode']} evaluation",
+                      title=f"{result.config['algo']} on {result.config['env']}")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``pgjax train``: parse -> spec -> plan -> print -> run -> print."""
+    from pgjax import distributed
+    from pgjax.callbacks import ProgressBar
+    from pgjax.planner import plan, run
+    from pgjax.runs import TrainingInterrupted
+    from pgjax.trainer import NonFiniteError
+    from pgjax.writers import unique_run_dir
+
+    # Everything is parsed and checked before anything is compiled or written.
+    _start_processes(args)
     primary = distributed.is_primary()
     if args.no_cache:
         import jax
@@ -347,102 +308,19 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         enable_compile_cache()
     import_modules(args.imports or [])
-    if args.resume:
-        recorded = _resume_args(args)
-        file = RunFile(recorded["env"], recorded["algo"], recorded["seed"],
-                       recorded["num_seeds"], recorded.get("sweep") or {},
-                       recorded.get("env_options") or {},
-                       {k: v for k, v in recorded.items() if k not in RUN_KEYS},
-                       recorded.get("run_batch", "all"))
-        args.env, args.algo, args.seed, args.seeds = None, None, None, None
-    else:
-        file = load_config_file(args.config) if args.config else RunFile()
-    args.env = args.env or file.env or DEFAULT_ENV
-    args.algo = args.algo or file.algo or DEFAULT_ALGO
-    args.seeds = file.num_seeds if args.seeds is None else args.seeds
-    args.seed = file.seed if args.seed is None else args.seed
-    algo = pgjax.get_algo(args.algo)
-    if file.settings and not args.resume:
-        check_file_settings(args.config, file.settings, algo, args.algo)
-    settings = {**file.settings, **parse_settings(args.set or [], algo, args.algo)}
-    if args.steps is not None:
-        from pgjax.settings import parse_text
-
-        if "total_steps" not in algo.settings():
-            raise ValueError(f"--steps={args.steps} is not allowed for {args.algo}, a "
-                             "gradient-free method: its budget is --set num_generations=N")
-        settings["total_steps"] = parse_text(algo.settings()["total_steps"], args.steps)
-    env_options = {**file.env_options, **parse_env_options(args.env_set or [])}
-    if args.seeds < 1:
-        raise ValueError(f"--seeds={args.seeds} must be at least 1")
-    if args.seed < 0:
-        raise ValueError(f"--seed={args.seed} must be a non-negative integer")
-    for flag, value in (("--checkpoint-every", args.checkpoint_every),
-                        ("--keep-checkpoints", args.keep_checkpoints)):
-        if value is not None and value < 1:
-            raise ValueError(f"{flag}={value} must be at least 1")
-    sweeps = {**file.sweep, **parse_sweeps(args.sweep or [])}
-    num_runs = math.prod(len(v) for v in sweeps.values()) * args.seeds
-    trainer, hparams = pgjax.make_trainer(args.env, args.algo, env_options or None,
-                                          num_runs=num_runs, **settings)
-    combos: list[dict[str, float]] = [{}]
-    if sweeps:  # checks every swept value against its range before anything is written
-        from pgjax.trainer import sweep_grid
-
-        _, combos = sweep_grid(hparams, sweeps, args.seeds)
-    from pgjax.sharding import device_layout
-    from pgjax.trainer import resolved_run_batch
-
-    devices = _count_or_all("--devices", args.devices)
-    layout = device_layout(  # refused before writing
-        devices, args.env_devices, num_runs=num_runs,
-        num_envs=None if trainer.population is not None else trainer.num_envs)
-    run_batch = file.run_batch if args.run_batch is None else _count_or_all(
-        "--run-batch", args.run_batch)
-    config = run_config(args.env, args.algo, args.seed, args.seeds, sweeps, env_options,
-                        trainer.settings, resolved_run_batch(run_batch, num_runs, layout)
-                        if num_runs > 1 else None)
-    if request is not None and args.out and not args.resume:
-        # every process refuses a taken folder alike, before process 0 writes anything
-        check_run_dir(args.out, args.overwrite)
-        distributed.barrier("pgjax cli folder checked")
-    if args.resume:
-        out = Path(args.resume)
-    elif args.out and not primary:
-        out = Path(args.out)  # process 0 makes and writes it
-    elif args.out:
-        out = Path(args.out)
-        out, moved = prepare_run_dir(out, args.overwrite)  # refused, or the old run moved aside
-        if moved is not None:
-            print(f"pgjax: the run that was in {out} is moved to {moved} (removed when this "
-                  "run completes)", file=sys.stderr)
-    else:
-        out = unique_run_dir("runs", f"{args.env}-{args.algo}-seed{args.seed}")
-    loggers = make_loggers(args, out, config, num_runs) if primary else []
-    steps = trainer.num_iterations * trainer.steps_per_iteration
-    budget = trainer.settings.get("total_steps", steps)
-    rounded = f" (total_steps {budget:,} rounded up to whole rollouts)" if steps != budget \
-        else ""
-    if trainer.population is not None:
-        pop = trainer.population
-        shape = (f"{trainer.num_iterations} generations of {pop.num_candidates} candidates x "
-                 f"{pop.episodes_per_candidate} episode(s) of at most {trainer.num_steps} "
-                 f"steps = at most {steps:,} steps per run")
-    else:
-        shape = (f"{trainer.num_iterations} iterations of {trainer.num_envs} envs x "
-                 f"{trainer.num_steps} steps = {steps:,} steps per run{rounded}")
-    verb = "resuming" if args.resume else "output"
-    print(f"pgjax: {args.algo} on {args.env}, {len(combos)} configuration(s) x {args.seeds} "
-          f"seed(s), {shape}; {verb} {out}", file=sys.stderr)
+    planned = plan(run_spec(args))
+    spec = planned.spec
+    if spec.out is None and spec.resume is None:
+        planned = planned.writing_to(unique_run_dir(
+            "runs", f"{planned.config['env']}-{planned.config['algo']}-seed{spec.seed}"))
+    out = planned.spec.resume or planned.spec.out
+    assert out is not None
+    verb = "resuming" if spec.resume else "output"
+    print(f"pgjax: {planned.describe()}; {verb} {out}", file=sys.stderr)
     bar = None if args.quiet or not primary else ProgressBar()
     try:
-        result = pgjax.train(
-            args.env, args.algo, seed=args.seed, num_seeds=args.seeds, sweep=sweeps or None,
-            callback=bar, env_options=env_options or None, out=None if args.resume else out,
-            overwrite=True, resume=out if args.resume else None,
-            checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints or 3,
-            loggers=loggers, devices=devices, env_devices=args.env_devices,
-            run_batch=config["run_batch"], **settings)
+        result = run(planned, bar, notify=lambda line: print(line, file=sys.stderr),
+                     second_eval=True)
     except TrainingInterrupted as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 130
@@ -453,66 +331,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not primary:
         distributed.barrier("pgjax train done")
         return 0
-    metrics = result.metrics
-    greedy_first = bool(trainer.config.eval_deterministic)
-    headline = "greedy" if greedy_first else "stochastic"
-    other = "stochastic" if greedy_first else "greedy"
-    eval_n = int(trainer.config.eval_episodes)
-    head = result.eval_returns.reshape(num_runs, -1)
-    if eval_n > 0:
-        second = result.evaluate(eval_n, greedy=not greedy_first, seed=args.seed + 1)
-        second = second.reshape(num_runs, -1)
-    else:
-        second = np.zeros((num_runs, 0))
-    per_run = head.mean(axis=-1) if head.size else np.full(num_runs, np.nan)
-    per_run_other = second.mean(axis=-1) if second.size else np.full(num_runs, np.nan)
-    per_config = per_run.reshape(len(combos), args.seeds)
-    per_config_other = per_run_other.reshape(len(combos), args.seeds)
-    labels = [", ".join(f"{k}={v:g}" for k, v in c.items()) or f"{args.algo}" for c in combos]
-    x = np.atleast_2d(metrics["env_steps"]).mean(axis=0)
-    curves = np.atleast_2d(metrics["episode_return"])
-    plot_training_run(out / "learning_curve.png", x, curves, labels, args.seeds,
-                      eval_returns=per_run if head.size else None,
-                      eval_label=f"{headline} evaluation", title=f"{args.algo} on {args.env}")
-    configs = []
-    for label, combo, r, r2 in zip(labels, combos, per_config, per_config_other, strict=True):
-        configs.append({"label": label, "hparams": combo,
-                        "eval_mean": _mean(r[np.isfinite(r)]),
-                        "eval_std": float(np.std(r)) if np.isfinite(r).all() else None,
-                        "eval_per_seed": r.tolist(),
-                        f"{other}_eval_mean": _mean(r2[np.isfinite(r2)]),
-                        f"{other}_eval_per_seed": r2.tolist()})
-    finite = np.isfinite(per_config).all(axis=1)
-    best = int(np.argmax(np.where(finite, per_config.mean(axis=1), -np.inf))) \
-        if finite.any() else 0
-    summary = {
-        "status": "complete",
-        "eval_mode": headline,
-        "eval_mean_return": _mean(per_run[np.isfinite(per_run)]),
-        f"{other}_eval_mean_return": _mean(per_run_other[np.isfinite(per_run_other)]),
-        "eval_episodes": eval_n,
-        "configs": configs,
-        "best_config": configs[best] if sweeps else None,
-        "final_train_return": _recent_mean(curves),
-        "iterations": trainer.num_iterations,
-        "env_steps_per_run": steps,
-        "policy": [f"policy/run-{i}" for i in range(num_runs)],
-        **result.timing,
-    }
-    write_json(out / "summary.json", summary)
-    for i, c in enumerate(configs):
-        mark = " <- best" if (sweeps and i == best) else ""
-        if eval_n == 0:
-            print(f"{c['label']}: no evaluation (eval_episodes=0)")
-            continue
-        print(f"{c['label']}: {headline} return {c['eval_mean']:.1f} +- "
-              f"{c['eval_std'] or 0.0:.1f} over {args.seeds} seed(s) (per seed "
-              f"{np.round(c['eval_per_seed'], 1).tolist()}); {other} return "
-              f"{c[f'{other}_eval_mean']:.1f}{mark}")
+    _plot_run(result, out)
+    _print_result(result, spec)
     distributed.barrier("pgjax train done")
-    print(f"{headline} evaluation over {eval_n} episodes per run; compile "
-          f"{result.timing['compile_s']:.1f}s, run {result.timing['run_s']:.1f}s, "
-          f"{result.timing['env_steps_per_s']:,.0f} env steps/s; wrote {out}/")
+    summary = result.summary or {}
+    print(f"{summary['eval_mode']} evaluation over {summary['eval_episodes']} "
+          f"episodes per run; compile {result.timing['compile_s']:.1f}s, run "
+          f"{result.timing['run_s']:.1f}s, {result.timing['env_steps_per_s']:,.0f} env "
+          f"steps/s; wrote {out}/")
     return 0
 
 

@@ -257,14 +257,9 @@ def configurations(config: Mapping[str, Any]) -> list[dict[str, float]]:
     Raises:
         ValueError: ``sweep`` is not a mapping of non-empty lists of numbers.
     """
-    sweep = config.get("sweep") or {}
-    if not isinstance(sweep, Mapping) or not all(
-            isinstance(v, list) and v and all(_scalar(x) is not None for x in v)
-            for v in sweep.values()):
-        raise ValueError(f"sweep={sweep!r} is not allowed: null or {{name: [numbers]}}")
-    names = list(sweep)
-    return [{n: float(x) for n, x in zip(names, combo, strict=True)}
-            for combo in itertools.product(*(sweep[n] for n in names))]
+    from pgjax.spec import check_sweep, grid
+
+    return grid(check_sweep(config.get("sweep")))
 
 
 def _num_seeds(config: Mapping[str, Any]) -> int:

@@ -47,7 +47,6 @@ from pgjax.trainer import (
     NonFinite,
     Resume,
     Trainer,
-    TrainOutput,
 )
 from pgjax.writers import (
     csv_text,
@@ -518,15 +517,106 @@ class RunFolder(DriveHooks):
             logger.close()
 
 
-def finished_summary(out: TrainOutput, num_runs: int, timing: Mapping[str, Any],
-                     num_iterations: int) -> dict[str, Any]:
-    """The library's ``summary.json`` of a complete run (the CLI writes a fuller one)."""
-    returns = np.asarray(out.eval_returns).reshape(num_runs, -1)
-    per_run = returns.mean(axis=-1) if returns.size else np.full(num_runs, np.nan)
-    return {"status": "complete", "iterations": num_iterations,
-            "eval_mean_return": float(np.mean(per_run)) if returns.size else None,
-            "eval_per_run": per_run.tolist(), **dict(timing)}
+def recent_mean(curves: np.ndarray, count: int = 10) -> float | None:
+    """Mean over runs of the last ``count`` finite values of each curve ``[..., iters]``.
+
+    Iterations in which no episode ended are NaN (long episodes leave many); runs without
+    any finished episode are left out, and ``None`` comes back only if no run has one.
+    """
+    rows = curves.reshape(-1, curves.shape[-1])
+    means = [row[np.isfinite(row)][-count:].mean() for row in rows if np.isfinite(row).any()]
+    return float(np.mean(means)) if means else None
 
 
-__all__ = ["RunFolder", "TrainingInterrupted", "checkpoint_steps", "load_checkpoint",
-           "prepare_run_dir", "save_checkpoint"]
+def _mean(x: np.ndarray) -> float | None:
+    return float(np.mean(x)) if x.size else None
+
+
+def config_labels(combos: Sequence[Mapping[str, float]], algo: str) -> list[str]:
+    """``"learning_rate=0.001, gamma=0.99"`` per configuration (``algo`` without a sweep)."""
+    return [", ".join(f"{k}={v:g}" for k, v in c.items()) or algo for c in combos]
+
+
+def complete_summary(eval_returns: np.ndarray, other_returns: np.ndarray | None,
+                     greedy_first: bool, combos: Sequence[Mapping[str, float]],
+                     num_seeds: int, algo: str, train_returns: np.ndarray, iterations: int,
+                     steps_per_run: int, timing: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``summary.json`` of a complete run (the one schema of the library and the CLI).
+
+    Args:
+        eval_returns: ``[runs, episodes]`` returns of the final evaluation.
+        other_returns: ``[runs, episodes]`` of the other mode (sampled after greedy, or
+            the reverse), or ``None`` when it was not evaluated (its fields are null).
+        greedy_first: the final evaluation was greedy.
+        combos: the configurations; run ``r`` is configuration ``r // num_seeds``.
+        algo: the method's name (the label without a sweep).
+        train_returns: ``[..., iterations]`` training returns (NaN: no episode ended).
+        iterations, steps_per_run, timing: the run's length and ``Result.timing``.
+    """
+    num_runs = len(combos) * int(num_seeds)
+    head = np.asarray(eval_returns).reshape(num_runs, -1)
+    second = np.zeros((num_runs, 0)) if other_returns is None else \
+        np.asarray(other_returns).reshape(num_runs, -1)
+    headline, other = ("greedy", "stochastic") if greedy_first else ("stochastic", "greedy")
+    per_run = head.mean(axis=-1) if head.size else np.full(num_runs, np.nan)
+    per_run_other = second.mean(axis=-1) if second.size else np.full(num_runs, np.nan)
+    per_config = per_run.reshape(len(combos), num_seeds)
+    per_config_other = per_run_other.reshape(len(combos), num_seeds)
+    configs = []
+    for label, combo, r, r2 in zip(config_labels(combos, algo), combos, per_config,
+                                   per_config_other, strict=True):
+        configs.append({"label": label, "hparams": dict(combo),
+                        "eval_mean": _mean(r[np.isfinite(r)]),
+                        "eval_std": float(np.std(r)) if np.isfinite(r).all() else None,
+                        "eval_per_seed": r.tolist(),
+                        f"{other}_eval_mean": _mean(r2[np.isfinite(r2)]),
+                        f"{other}_eval_per_seed": r2.tolist()})
+    finite = np.isfinite(per_config).all(axis=1)
+    best = int(np.argmax(np.where(finite, per_config.mean(axis=1), -np.inf))) \
+        if finite.any() else 0
+    swept = len(combos) > 1 or bool(combos[0])
+    return {
+        "status": "complete",
+        "eval_mode": headline,
+        "eval_mean_return": _mean(per_run[np.isfinite(per_run)]),
+        f"{other}_eval_mean_return": _mean(per_run_other[np.isfinite(per_run_other)]),
+        "eval_episodes": int(head.shape[-1]),
+        "configs": configs,
+        "best_config": configs[best] if swept else None,
+        "final_train_return": recent_mean(np.atleast_2d(train_returns)),
+        "iterations": int(iterations),
+        "env_steps_per_run": int(steps_per_run),
+        "policy": [f"policy/run-{i}" for i in range(num_runs)],
+        **dict(timing),
+    }
+
+
+def read_run_config(path: str | Path) -> dict[str, Any]:
+    """The ``config.json`` of a run folder (the one reader of a folder's configuration).
+
+    Raises:
+        ValueError: ``path`` is not a run folder (no folder, no or a broken config.json,
+            no checkpoint).
+    """
+    import json
+
+    folder = Path(path)
+    if not folder.is_dir():
+        raise ValueError(f"resume={str(path)!r} is not a run folder: no such folder")
+    file = folder / "config.json"
+    if not file.is_file():
+        raise ValueError(f"resume={str(path)!r} is not a run folder: it has no config.json")
+    try:
+        config = json.loads(file.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"resume={str(path)!r}: config.json cannot be read: {exc}") from exc
+    if not isinstance(config, dict) or not all(k in config for k in ("env", "algo")):
+        raise ValueError(f"resume={str(path)!r}: config.json is not a run's configuration")
+    if not (folder / "checkpoints").is_dir():
+        raise ValueError(f"resume={str(path)!r} has no checkpoints/ folder: it was not "
+                         "written by pgjax.train(out=...) or pgjax train")
+    return config
+
+
+__all__ = ["RunFolder", "TrainingInterrupted", "checkpoint_steps", "complete_summary",
+           "load_checkpoint", "prepare_run_dir", "read_run_config", "save_checkpoint"]

@@ -972,7 +972,8 @@ def sweep_grid(
             outside the field's range.
     """
     import dataclasses
-    import itertools
+
+    from pgjax.spec import grid
 
     fields = [f.name for f in dataclasses.fields(hparams)]
     for name, vals in values.items():
@@ -987,8 +988,7 @@ def sweep_grid(
     if int(num_seeds) < 1:
         raise ValueError(f"num_seeds={num_seeds!r} is not allowed: at least 1 seed")
     names = list(values)
-    combos = [dict(zip(names, combo, strict=True))
-              for combo in itertools.product(*(values[n] for n in names))]
+    combos = grid(values)
     for combo in combos:  # each value checked against its declared range
         hparams.replace(**combo)
     num_runs = len(combos) * int(num_seeds)

@@ -224,7 +224,7 @@ def test_aliased_gridworld_headline_is_the_stochastic_evaluation(
 
 
 def test_final_train_return_skips_iterations_without_finished_episodes() -> None:
-    from pgjax.cli import _recent_mean
+    from pgjax.runs import recent_mean as _recent_mean
 
     nan = np.nan
     curves = np.array([[10.0, nan, 30.0, nan, nan], [nan, nan, nan, nan, nan]])
@@ -285,10 +285,10 @@ def test_a_toml_config_with_flags_overriding_it(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ('algo = "ppo"\nlearning_rat = 0.1\n', "unknown key(s) 'learning_rat' (did you mean "
-                                          "'learning_rate'?) for ppo; allowed:"),
+    ('algo = "ppo"\nlearning_rat = 0.1\n', "unknown setting(s) 'learning_rat' (did you "
+                                          "mean 'learning_rate'?) for ppo; allowed:"),
     ('algo = "ppo"\nlearning_rate = "fast"\n', "learning_rate='fast' is not allowed"),
-    ('algo = "ppo"\nnum_seeds = 0\n', "num_seeds=0 is not allowed: an integer of at least 1"),
+    ('algo = "ppo"\nnum_seeds = 0\n', "num_seeds=0 is not allowed: a positive integer"),
     ('algo = "ppo"\nsweep = {learning_rate = "a"}\n', "sweep={'learning_rate': 'a'} is not "
                                                       "allowed"),
     ("this is not toml", "cannot be read"),
@@ -339,15 +339,16 @@ def test_the_cli_caches_compiled_programs_unless_told_not_to(tmp_path: Path) -> 
 
 
 def test_readme_config_file_example_is_a_valid_run(tmp_path: Path) -> None:
-    from pgjax.cli import check_file_settings, load_config_file
+    from pgjax.planner import plan
+    from pgjax.spec import read_spec_file
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = readme.split("```toml\n", 1)[1].split("```", 1)[0]
     path = tmp_path / "run.toml"
     path.write_text(block)
-    run = load_config_file(str(path))
+    run = read_spec_file(path)
     assert (run.env, run.algo, run.num_seeds) == ("Pendulum-v1", "ppo", 4)
-    assert run.sweep == {"gamma": [0.95, 0.99]} and run.env_options == {"max_steps": 100}
-    check_file_settings(str(path), run.settings, pgjax.get_algo("ppo"), "ppo")
-    trainer, hparams = pgjax.make_trainer(run.env, run.algo, run.env_options, **run.settings)
+    assert run.sweep == {"gamma": (0.95, 0.99)} and run.env_options == {"max_steps": 100}
+    planned = plan(run)  # every setting checked against the method, nothing compiled
+    trainer, hparams = planned.built.trainer, planned.built.hparams
     assert trainer.shape.num_envs > 0 and float(hparams.learning_rate) == 0.001

@@ -20,6 +20,20 @@ CASES = [name if name in g.DEFAULT_SET else pytest.param(name, marks=pytest.mark
          for name in g.CASES]
 
 
+def _library_summary_kept(got: np.ndarray, want: np.ndarray) -> bool:
+    """The library's ``summary.json`` of a folder is now the CLI's (one schema): every value
+    the old one had is there, equal."""
+    new, old = (json.loads(bytes(x).decode()) for x in (got, want))
+    per_run = [x for c in new["configs"] for x in c["eval_per_seed"]]
+    return (new["status"], new["iterations"], new["eval_mean_return"], per_run) == (
+        old["status"], old["iterations"], old["eval_mean_return"], old["eval_per_run"])
+
+
+# Outputs that changed on purpose, with the check that replaces bitwise equality.
+CHANGED = {("ppo_sweep", "file/summary.json"): _library_summary_kept,
+           ("resume", "file/summary.json"): _library_summary_kept}
+
+
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(
         a, b, equal_nan=a.dtype.kind in "fc")
@@ -32,10 +46,11 @@ def test_golden(name: str) -> None:
     got = g.run_case(name)
     assert sorted(got) == sorted(want), "the outputs' names changed"
     for key in want:
-        assert (got[key].dtype, got[key].shape) == (want[key].dtype, want[key].shape), key
+        if (name, key) not in CHANGED:
+            assert (got[key].dtype, got[key].shape) == (want[key].dtype, want[key].shape), key
     recorded = json.loads((g.GOLDEN / "fingerprint.json").read_text())
     if recorded != g.fingerprint():
         pytest.skip(f"golden bits were recorded on {recorded}, this is {g.fingerprint()}: "
                     "names, shapes and dtypes checked")
-    differ = [key for key in want if not _same(got[key], want[key])]
+    differ = [key for key in want if not CHANGED.get((name, key), _same)(got[key], want[key])]
     assert not differ, f"{name}: {len(differ)} output(s) differ from the recording: {differ}"
