@@ -20,7 +20,7 @@ from _common import parse_args, write_rows  # noqa: E402
 
 from pgjax import exact  # noqa: E402
 from pgjax.algos import ReinforceConfig, reinforce_policy  # noqa: E402
-from pgjax.api import run_keys  # noqa: E402
+from pgjax.planner import run_keys  # noqa: E402
 from pgjax.reproductions import (  # noqa: E402
     ALIASED_OPTIMAL_LENGTH,
     aliased_hparams,

@@ -37,7 +37,7 @@ from _common import parse_args, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax.algos import ActorCriticHParams  # noqa: E402
-from pgjax.api import run_keys  # noqa: E402
+from pgjax.planner import run_keys  # noqa: E402
 from pgjax.trainer import BatchedTrainer, Progress, Trainer, drive  # noqa: E402
 from pgjax.writers import plot_curves  # noqa: E402
 
