@@ -90,7 +90,8 @@ def make_evaluate(env: Any, net: Any, num_episodes: int, num_steps: int) -> Any:
 def write_gif(env: Any, states: Any, path: Path, title: str, renderer: str,
               every: int = 2) -> None:
     """Draw the recorded brax states (every ``every``-th) with pgjax's renderer helpers."""
-    from pgjax.render import _brax_frames, _caption, _write_gif
+    from pgjax.envs.drawing import _brax_frames
+    from pgjax.render import _caption, _write_gif
 
     base = env.unwrapped
     count = int(jax.tree.leaves(states)[0].shape[0])
@@ -199,7 +200,7 @@ def main() -> None:
     }
     write_rows(str(out), __file__, [row])  # before the GIFs, which take a while
     if initial is not None:
-        from pgjax.render import _brax_renderer
+        from pgjax.envs.drawing import _brax_renderer
 
         # Decided once: pgjax.render's OpenGL probe aborts the process when it runs a
         # second time where MuJoCo's renderer does not start (seen here with mujoco 4.0.1).

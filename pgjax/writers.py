@@ -96,7 +96,7 @@ def _array_json(x: Any) -> Any:
 
 
 @contextlib.contextmanager
-def _atomic_open(path: str | Path, binary: bool = False, newline: str | None = None
+def atomic_open(path: str | Path, binary: bool = False, newline: str | None = None
                  ) -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path``; move it onto ``path`` when the block ends.
 
@@ -143,7 +143,7 @@ def write_json(path: str | Path, obj: Any) -> None:
         text = json.dumps(json_safe(obj), indent=2, allow_nan=False)
     except (ValueError, TypeError) as e:
         raise ValueError(f"could not write {str(path)!r}: {e}") from e
-    with _atomic_open(path) as f:
+    with atomic_open(path) as f:
         f.write(text + "\n")
 
 
@@ -205,7 +205,7 @@ def write_jsonl(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
         OSError: naming the file, when it cannot be written.
         ValueError: naming the file, when a row cannot be written.
     """
-    with _atomic_open(path) as f:
+    with atomic_open(path) as f:
         f.write(jsonl_text(rows))
 
 
@@ -270,7 +270,7 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
         OSError: naming the file, when it cannot be written.
         ValueError: naming the file, when a row cannot be written.
     """
-    with _atomic_open(path, newline="") as f:  # inside: a bad row names the file too
+    with atomic_open(path, newline="") as f:  # inside: a bad row names the file too
         keys: list[str] = []
         seen: set[str] = set()
         for row in rows:
@@ -622,6 +622,6 @@ def _render(
     fig.tight_layout()
     path = Path(path)
     fmt = path.suffix[1:].lower() or "png"
-    with _atomic_open(path, binary=True) as f:
+    with atomic_open(path, binary=True) as f:
         fig.savefig(f, format=fmt, dpi=110)
     return PlotData(path, tuple(curves), tuple(points), xlabel, ylabel)

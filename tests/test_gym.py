@@ -30,6 +30,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import pgjax
 import pgjax.testing
+from pgjax.envs.drawing import _cartpole, _draw_frames
 from pgjax.envs.gymnasium import (
     HostGymEnv,
     from_gymnasium,
@@ -39,7 +40,6 @@ from pgjax.envs.gymnasium import (
     to_gymnasium_vector,
 )
 from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimitState
-from pgjax.render import _cartpole, _draw_frames
 from pgjax.rollout import reset_batch, rollout_episodes, rollout_stream
 
 pytestmark = pytest.mark.filterwarnings("ignore:Brax System:UserWarning")

@@ -1,6 +1,7 @@
 """Pure-JAX environments, spaces, wrappers and the registry."""
 
 from pgjax.envs.bandit import Bandit, BanditParams, RockPaperScissors, RPSParams
+from pgjax.envs.brax import register_brax_envs
 from pgjax.envs.cartpole import CartPole, CartPoleParams
 from pgjax.envs.classic import (
     Acrobot,
@@ -19,6 +20,9 @@ from pgjax.envs.registry import EnvFactory, env_factory, make, register, registe
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.tabular import TabularEnv
 from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimit, Wrapper
+
+register_brax_envs()  # here, above both modules: the registry imports no adapter (brax
+# itself is imported only when one of its tasks is made)
 
 __all__ = [
     "Acrobot",

@@ -165,7 +165,7 @@ class MountainCarContinuousParams(MountainCarParams):
     action_cost: float = 0.1
 
 
-class _MountainCarBase(Environment):
+class MountainCarBase(Environment):
     """The car in the valley shared by both action types; state ``[position, velocity]``."""
 
     @property
@@ -193,7 +193,7 @@ class _MountainCarBase(Environment):
         return jnp.stack([position, velocity]).astype(jnp.float32), at_goal
 
 
-class MountainCar(_MountainCarBase):
+class MountainCar(MountainCarBase):
     """Gymnasium's MountainCar-v0: drive an underpowered car up the right hill.
 
     The state and observation are ``[position, velocity]`` (float32, shape ``(2,)``).
@@ -221,7 +221,7 @@ class MountainCar(_MountainCarBase):
         return new, make_timestep(new, -1.0, at_goal)
 
 
-class MountainCarContinuous(_MountainCarBase):
+class MountainCarContinuous(MountainCarBase):
     """Gymnasium's MountainCarContinuous-v0: the mountain car with a continuous throttle.
 
     The state and observation are ``[position, velocity]`` (float32, shape ``(2,)``). The

@@ -49,10 +49,10 @@ import numpy as np
 
 from pgjax.envs.brax import BraxEnv
 from pgjax.envs.core import Environment, check_action, make_timestep
+from pgjax.envs.drawing import StateDrawer, can_draw, checked_action
 from pgjax.envs.registry import make
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.wrappers import TimeLimit
-from pgjax.render import StateDrawer, can_draw, checked_action
 from pgjax.settings import check_count
 from pgjax.types import Array, PRNGKey, TimeStep
 

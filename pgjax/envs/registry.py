@@ -279,4 +279,3 @@ register("MountainCar-v0", env_factory(MountainCar, 200))
 register("Acrobot-v1", env_factory(Acrobot, 500))
 for _probe in PROBES:
     register(_probe.name, env_factory(_probe, None))
-from pgjax.envs.brax import register_brax_envs; register_brax_envs()  # noqa: E402, E702, I001
