@@ -294,9 +294,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pgjax import distributed
     from pgjax.callbacks import ProgressBar
     from pgjax.planner import plan, run
-    from pgjax.runs import TrainingInterrupted
+    from pgjax.runs import TrainingInterrupted, unique_run_dir
     from pgjax.trainer import NonFiniteError
-    from pgjax.writers import unique_run_dir
 
     # Everything is parsed and checked before anything is compiled or written.
     _start_processes(args)
@@ -339,6 +338,75 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"episodes per run; compile {result.timing['compile_s']:.1f}s, run "
           f"{result.timing['run_s']:.1f}s, {result.timing['env_steps_per_s']:,.0f} env "
           f"steps/s; wrote {out}/")
+    return 0
+
+
+def add_plot_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+                    ) -> argparse.ArgumentParser:
+    """Add ``pgjax plot RUN_DIR [RUN_DIR ...] --out FILE [--x env_steps|time] [--metric NAME]
+    [--band std|sem|quantile] [--fill carry|none]`` to the ``pgjax`` command's subparsers.
+
+    Args:
+        subparsers: what ``parser.add_subparsers()`` returned.
+
+    Returns:
+        The ``plot`` parser; its default ``fn`` is ``cmd_plot``.
+    """
+    from pgjax.plotting import X_AXES
+    from pgjax.writers import BANDS, FILLS
+
+    plot = subparsers.add_parser(
+        "plot", help="plot the learning curves of run folders (mean and band over seeds)",
+        description="Plot learning curves of run folders written by `pgjax train --out`: "
+                    "one curve per folder and configuration, the mean (median for "
+                    "--band quantile) over its seeds with a band.")
+    plot.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders")
+    plot.add_argument("--out", required=True, metavar="FILE",
+                      help="the image to write (.png, .pdf, .svg); folders are created")
+    plot.add_argument("--x", default="env_steps", choices=X_AXES,
+                      help="x axis: environment steps or training wall time (default "
+                           "env_steps)")
+    plot.add_argument("--metric", default="episode_return",
+                      help="the metric of metrics.jsonl to plot (default episode_return)")
+    plot.add_argument("--band", default="std", choices=BANDS,
+                      help="band over seeds: +-1 std, +-1 standard error, or 10-90%% "
+                           "quantiles around the median (default std)")
+    plot.add_argument("--fill", default="carry", choices=FILLS,
+                      help="carry a seed's last value over its empty iterations (default) "
+                           "or leave gaps")
+    plot.set_defaults(fn=cmd_plot)
+    return plot
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Run ``pgjax plot``: write the figure and print what was drawn.
+
+    Returns:
+        0.
+
+    Raises:
+        ValueError: bad folders or options (see ``plot_runs``), or an unwritable ``--out``.
+    """
+    import contextlib
+
+    from pgjax.plotting import plot_runs
+
+    out = Path(args.out)
+    made = [p for p in (out.parent, *out.parent.parents) if not p.exists()]  # deepest first
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        data = plot_runs(args.run_dirs, out, x=args.x, metric=args.metric, band=args.band,
+                         fill=args.fill)
+    except BaseException as exc:
+        for folder in made:  # a refused plot leaves no empty folders behind
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+        if isinstance(exc, OSError):
+            raise ValueError(f"--out {str(out)!r}: {exc}") from exc
+        raise
+    labels = "; ".join(c.label for c in data.curves)
+    print(f"pgjax: wrote {data.path}: {args.metric} against {data.xlabel}, "
+          f"{len(data.curves)} curve(s): {labels}", file=sys.stdout)
     return 0
 
 
@@ -611,8 +679,6 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                         help="how brax is drawn: MuJoCo's OpenGL renderer, pgjax's projection "
                              "of the geoms, or the first that works (default auto)")
     render.set_defaults(fn=cmd_render)
-    from pgjax.loggers import add_plot_parser
-
     add_plot_parser(sub)
     evaluate = sub.add_parser("eval", help="evaluate a run's saved policy")
     evaluate.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (or a policy folder)")

@@ -1,4 +1,4 @@
-"""Metric loggers for TensorBoard and Weights & Biases, and learning curves of run folders.
+"""Metric loggers for TensorBoard and Weights & Biases.
 
 The loggers take the metric rows a run writes to ``metrics.jsonl`` (see
 ``pgjax.writers.metrics_rows``): ``{"run": int, "iteration": int, "step_slots": int,
@@ -17,33 +17,25 @@ row without ``"run"`` is run 0.
 Both have the shape of ``pgjax.runs.MetricLogger`` (``log(rows)`` after each compiled chunk,
 ``close()`` at the end), so they can be handed to a run folder's ``loggers``.
 
-``plot_runs`` draws the learning curves of one or more run folders (mean and band over the
-seeds of each configuration) against environment steps or wall time, and
-``add_plot_parser``/``cmd_plot`` are the ``pgjax plot`` command.
+Learning curves of run folders are drawn by ``pgjax.plotting.plot_runs``.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import itertools
-import json
 import math
 import numbers
 import os
 import secrets
-import sys
 import time
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, NamedTuple
+from typing import Any
 
-import numpy as np
-
+from pgjax.spec import config_label, configurations, num_seeds_of
 from pgjax.types import DependencyError
-from pgjax.writers import BANDS, FILLS, PlotData, fill_gaps, json_safe, plot_curves, read_jsonl
+from pgjax.writers import json_safe, scalar
 
 X_AXES = ("env_steps", "time")
 WANDB_MIN_VERSION = (0, 19, 10)  # the first wandb with reinit="create_new" (runs side by side)
@@ -55,22 +47,6 @@ _NOT_PLOTTED = ("run", "iteration")
 
 
 # --------------------------------------------------------------------------- rows
-
-
-def _scalar(value: Any) -> float | None:
-    """``value`` as a float, or None when it is None, NaN or not a number (a string)."""
-    if value is None or isinstance(value, str):
-        return None
-    if isinstance(value, numbers.Real):
-        x = float(value)
-    elif hasattr(value, "__array__") and np.ndim(value) == 0:  # a 0-d numpy or JAX array
-        arr = np.asarray(value)
-        if arr.dtype.kind not in "biuf":
-            return None
-        x = float(arr)
-    else:
-        return None
-    return None if math.isnan(x) else x
 
 
 def _run_index(row: Mapping[str, Any], num_runs: int) -> int:
@@ -85,7 +61,7 @@ def _run_index(row: Mapping[str, Any], num_runs: int) -> int:
 def _row_step(row: Mapping[str, Any]) -> int:
     """The x position of a row: its ``env_steps``, else its ``iteration``."""
     for key in ("env_steps", "iteration"):
-        x = _scalar(row.get(key))
+        x = scalar(row.get(key))
         if x is not None and math.isfinite(x):
             return int(round(x))
     raise ValueError(f"a metric row has neither a finite env_steps nor an iteration, so it "
@@ -103,9 +79,9 @@ def _by_run(rows: Sequence[Mapping[str, Any]], num_runs: int
             raise ValueError(f"a metric row must be a mapping, not {type(row).__name__}")
         run = _run_index(row, num_runs)
         step = _row_step(row)
-        iteration = _scalar(row.get("iteration"))
+        iteration = scalar(row.get("iteration"))
         values = {str(k): x for k, v in row.items()
-                  if k not in _NOT_LOGGED and (x := _scalar(v)) is not None}
+                  if k not in _NOT_LOGGED and (x := scalar(v)) is not None}
         key = iteration if iteration is not None else float(step)
         grouped.setdefault(run, []).append((key, order, step, values))
     return {run: [(step, values) for _, _, step, values in sorted(items, key=lambda t: t[:2])]
@@ -244,37 +220,6 @@ def _import_wandb() -> Any:
     return wandb
 
 
-def configurations(config: Mapping[str, Any]) -> list[dict[str, float]]:
-    """The configurations of a run's ``config.json``: the grid of its ``sweep``.
-
-    Args:
-        config: a run's settings; ``config["sweep"]`` is None or ``{name: [values]}``.
-
-    Returns:
-        ``[{name: value}]`` in ``itertools.product`` order (run ``r`` belongs to
-        configuration ``r // config["num_seeds"]``); ``[{}]`` without a sweep.
-
-    Raises:
-        ValueError: ``sweep`` is not a mapping of non-empty lists of numbers.
-    """
-    from pgjax.spec import check_sweep, grid
-
-    return grid(check_sweep(config.get("sweep")))
-
-
-def _num_seeds(config: Mapping[str, Any]) -> int:
-    value = config.get("num_seeds", 1)
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"num_seeds={value!r} is not allowed: an integer of at least 1")
-    return int(value)
-
-
-def config_label(combo: Mapping[str, float]) -> str:
-    """``"learning_rate=0.001, gamma=0.99"`` (``""`` for no sweep), as ``pgjax train``
-    labels its configurations."""
-    return ", ".join(f"{k}={v:g}" for k, v in combo.items())
-
-
 class WandbLogger:
     """Log metric rows to Weights & Biases: one W&B run per pgjax run (seed), in a group.
 
@@ -320,7 +265,7 @@ class WandbLogger:
         wandb = _import_wandb()
         config = dict(config or {})
         combos = configurations(config)
-        num_seeds = _num_seeds(config)
+        num_seeds = num_seeds_of(config)
         described = len(combos) * num_seeds
         if num_runs is None:
             num_runs = described if config else 1
@@ -403,256 +348,17 @@ class WandbLogger:
         return f"WandbLogger(num_runs={self.num_runs}, group={self.group!r})"
 
 
-# --------------------------------------------------------------------------- run folders
+_MOVED = {"plot_runs": "pgjax.plotting", "X_AXES": "pgjax.plotting",
+          "configurations": "pgjax.spec", "config_label": "pgjax.spec"}
 
 
-class _RunFolder(NamedTuple):
-    path: Path
-    config: dict[str, Any]
-    runs: dict[int, list[dict[str, Any]]]  # run -> its rows, by iteration, one per iteration
-    metrics: tuple[str, ...]
+def __getattr__(name: str) -> Any:
+    """Names that moved out of this module (it only logs now) are still found here."""
+    if name in _MOVED:
+        import importlib
+
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _read_run(run_dir: str | Path) -> _RunFolder:
-    path = Path(run_dir)
-    missing = [name for name in ("config.json", "metrics.jsonl") if not (path / name).is_file()]
-    if missing:
-        what = "no such folder" if not path.is_dir() else f"no {' or '.join(missing)}"
-        raise ValueError(f"{str(path)!r} is not a run folder ({what}); a run folder is "
-                         "what `pgjax train --out` writes")
-    try:
-        config = json.loads((path / "config.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read {str(path / 'config.json')!r}: {exc}") from exc
-    if not isinstance(config, dict):
-        raise ValueError(f"{str(path / 'config.json')!r} must hold a JSON object")
-    runs: dict[int, dict[int, dict[str, Any]]] = {}
-    names: dict[str, None] = {}
-    for row in read_jsonl(path / "metrics.jsonl"):
-        run, it = row.get("run", 0), row.get("iteration")
-        if not isinstance(run, int) or not isinstance(it, int):
-            raise ValueError(f"{str(path / 'metrics.jsonl')!r} has a row without an integer "
-                             f"run and iteration: {row!r}")
-        runs.setdefault(run, {})[it] = row  # a repeated iteration (a resume): the last wins
-        names.update(dict.fromkeys(k for k in row if k not in _NOT_PLOTTED))
-    by_run = {r: [rows[i] for i in sorted(rows)] for r, rows in sorted(runs.items())}
-    return _RunFolder(path, config, by_run, tuple(names))
-
-
-def _elapsed(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``(iterations[K], elapsed_s[K])`` knots of a run's clock, starting at ``(0, 0)``."""
-    file = path / "progress.jsonl"
-    if not file.is_file():
-        raise ValueError(f"{str(path)!r} has no progress.jsonl, so no wall times; plot it "
-                         "with x='env_steps'")
-    knots: dict[float, float] = {0.0: 0.0}
-    for row in read_jsonl(file):
-        it, t = _scalar(row.get("iteration")), _scalar(row.get("elapsed_s"))
-        if it is not None and t is not None:
-            knots[it] = t  # a repeated iteration (a resume): the last wins
-    its = np.array(sorted(knots), np.float64)
-    times = np.maximum.accumulate(np.array([knots[i] for i in sorted(knots)], np.float64))
-    return its, times
-
-
-def _folder_curves(run: _RunFolder, label: str, x: str, metric: str, fill: str
-                   ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """label -> ``(x[N], y[seeds, N])`` for each configuration of one run folder."""
-    combos = configurations(run.config)
-    num_seeds = _num_seeds(run.config)
-    for r in run.runs:
-        if not 0 <= r < len(combos) * num_seeds:
-            raise ValueError(
-                f"{str(run.path / 'metrics.jsonl')!r} has run {r}, but config.json describes "
-                f"{len(combos)} configuration(s) x {num_seeds} seed(s)")
-    knots = _elapsed(run.path) if x == "time" else None
-    out = {}
-    for c, combo in enumerate(combos):
-        members = [r for r in run.runs if r // num_seeds == c]
-        if not members:
-            continue
-        iterations = sorted({row["iteration"] for r in members for row in run.runs[r]})
-        column = {it: j for j, it in enumerate(iterations)}
-        y = np.full((len(members), len(iterations)), np.nan)
-        steps = np.full_like(y, np.nan)
-        for m, r in enumerate(members):
-            rows = run.runs[r]
-            cols = [column[row["iteration"]] for row in rows]
-            values = np.array([_scalar(row.get(metric)) for row in rows], np.float64)
-            # Carried forward over the run's own rows only, never past its last row.
-            y[m, cols] = fill_gaps(values) if fill == "carry" else values
-            steps[m, cols] = np.array([_scalar(row.get("env_steps")) for row in rows],
-                                      np.float64)
-        if knots is not None:
-            its = np.asarray(iterations, np.float64)
-            xs = np.interp(its, *knots)
-            xs[its > knots[0][-1]] = np.nan  # after the last chunk on record: no time known
-        else:
-            if np.isnan(steps).all():
-                raise ValueError(f"{str(run.path / 'metrics.jsonl')!r} has no env_steps "
-                                 "metric; plot it with x='time'")
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column
-                xs = np.nanmean(steps, axis=0)
-        keep = np.isfinite(xs)
-        name = f"{label}: {config_label(combo)}" if combo else label
-        out[name] = (xs[keep], y[:, keep])
-    return out
-
-
-def plot_runs(
-    run_dirs: Sequence[str | Path],
-    out: str | Path,
-    x: str = "env_steps",
-    metric: str = "episode_return",
-    band: str = "std",
-    *,
-    fill: str = "carry",
-    title: str | None = None,
-) -> PlotData:
-    """Learning curves of run folders: per configuration, the mean over its seeds and a band.
-
-    Each folder (what ``pgjax train --out`` writes: ``config.json``, ``metrics.jsonl``
-    and, for ``x="time"``, ``progress.jsonl``) gives one curve per configuration of its
-    sweep (one without a sweep), labelled with the folder's name plus, when swept, the
-    configuration's values (``"runA: learning_rate=0.001"``). A curve is drawn over the
-    iterations of its seeds: at each iteration the centre and band over the seeds (see
-    ``pgjax.writers.curve_stats``) at
-
-    * ``x="env_steps"``: the mean over the seeds of their ``env_steps`` at that iteration;
-    * ``x="time"``: the training wall time of that iteration, interpolated linearly
-      between the chunk rows of ``progress.jsonl`` (``iteration`` -> ``elapsed_s``, from
-      ``(0, 0)``); iterations after the last chunk row are left out.
-
-    Args:
-        run_dirs: the run folders, one or more.
-        out: the image (its suffix picks the format, ``.png``), replaced atomically.
-        x: ``"env_steps"`` or ``"time"``.
-        metric: the metric of ``metrics.jsonl`` drawn (``"episode_return"``, ``"loss"``,
-            ...).
-        band: ``"std"`` (mean +-1 standard deviation of the seeds), ``"sem"`` (mean +-1
-            standard error) or ``"quantile"`` (median, 10th-90th percentile).
-        fill: ``"carry"`` (a seed's None values, e.g. iterations where no episode ended,
-            take its last value; never past its last row) or ``"none"`` (gaps stay).
-        title: the title; None: ``"<algo> on <env>"`` of the folders.
-
-    Returns:
-        The ``pgjax.writers.PlotData`` drawn; ``curves[k].x`` is ``[N]``, ``center``,
-        ``low`` and ``high`` are ``[N]`` (no band for one seed).
-
-    Raises:
-        ValueError: no folders; a folder is not a run (no ``config.json`` or
-            ``metrics.jsonl``); ``metric`` is not in a folder's metrics (the available
-            ones are listed); an unknown ``x``, ``band`` or ``fill``; ``x="time"`` without
-            ``progress.jsonl``.
-    """
-    if x not in X_AXES:
-        raise ValueError(f"x={x!r} is not one of {list(X_AXES)}")
-    if band not in BANDS:
-        raise ValueError(f"band={band!r} is not one of {list(BANDS)}")
-    if fill not in FILLS:
-        raise ValueError(f"fill={fill!r} is not one of {list(FILLS)}")
-    if isinstance(run_dirs, (str, Path)):
-        run_dirs = [run_dirs]
-    if not run_dirs:
-        raise ValueError("run_dirs is empty: name at least one run folder")
-    folders = [_read_run(d) for d in run_dirs]
-    for folder in folders:
-        if metric not in folder.metrics:
-            raise ValueError(f"metric={metric!r} is not in {str(folder.path / 'metrics.jsonl')!r}"
-                             f"; available: {', '.join(sorted(folder.metrics)) or 'none'}")
-    names = [f.path.resolve().name or str(f.path) for f in folders]
-    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for folder, name in zip(folders, names, strict=True):
-        label = name if names.count(name) == 1 else str(folder.path)
-        for key, curve in _folder_curves(folder, label, x, metric, fill).items():
-            while key in curves:  # the same folder named twice
-                key += " (again)"
-            curves[key] = curve
-    if title is None:
-        seen = dict.fromkeys(f"{f.config['algo']} on {f.config['env']}" for f in folders
-                             if f.config.get("algo") and f.config.get("env"))
-        title = "; ".join(seen)
-    spread = {"std": "mean +- 1 std", "sem": "mean +- 1 s.e.m.",
-              "quantile": "median, 10-90% quantiles"}[band]
-    ylabel = f"{metric}\n({spread} over seeds" + \
-        ("; gaps carried forward)" if fill == "carry" else ")")
-    xlabel = "environment steps" if x == "env_steps" else "training wall time (s)"
-    return plot_curves(out, curves, xlabel, ylabel, title=title, band=band)
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def add_plot_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
-                    ) -> argparse.ArgumentParser:
-    """Add ``pgjax plot RUN_DIR [RUN_DIR ...] --out FILE [--x env_steps|time] [--metric NAME]
-    [--band std|sem|quantile] [--fill carry|none]`` to the ``pgjax`` command's subparsers.
-
-    Args:
-        subparsers: what ``parser.add_subparsers()`` returned.
-
-    Returns:
-        The ``plot`` parser; its default ``fn`` is ``cmd_plot``.
-    """
-    plot = subparsers.add_parser(
-        "plot", help="plot the learning curves of run folders (mean and band over seeds)",
-        description="Plot learning curves of run folders written by `pgjax train --out`: "
-                    "one curve per folder and configuration, the mean (median for "
-                    "--band quantile) over its seeds with a band.")
-    plot.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders")
-    plot.add_argument("--out", required=True, metavar="FILE",
-                      help="the image to write (.png, .pdf, .svg); folders are created")
-    plot.add_argument("--x", default="env_steps", choices=X_AXES,
-                      help="x axis: environment steps or training wall time (default "
-                           "env_steps)")
-    plot.add_argument("--metric", default="episode_return",
-                      help="the metric of metrics.jsonl to plot (default episode_return)")
-    plot.add_argument("--band", default="std", choices=BANDS,
-                      help="band over seeds: +-1 std, +-1 standard error, or 10-90%% "
-                           "quantiles around the median (default std)")
-    plot.add_argument("--fill", default="carry", choices=FILLS,
-                      help="carry a seed's last value over its empty iterations (default) "
-                           "or leave gaps")
-    plot.set_defaults(fn=cmd_plot)
-    return plot
-
-
-def cmd_plot(args: argparse.Namespace) -> int:
-    """Run ``pgjax plot``: write the figure and print what was drawn.
-
-    Returns:
-        0.
-
-    Raises:
-        ValueError: bad folders or options (see ``plot_runs``), or an unwritable ``--out``.
-    """
-    out = Path(args.out)
-    made = [p for p in (out.parent, *out.parent.parents) if not p.exists()]  # deepest first
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        data = plot_runs(args.run_dirs, out, x=args.x, metric=args.metric, band=args.band,
-                         fill=args.fill)
-    except BaseException as exc:
-        for folder in made:  # a refused plot leaves no empty folders behind
-            with contextlib.suppress(OSError):
-                folder.rmdir()
-        if isinstance(exc, OSError):
-            raise ValueError(f"--out {str(out)!r}: {exc}") from exc
-        raise
-    labels = "; ".join(c.label for c in data.curves)
-    print(f"pgjax: wrote {data.path}: {args.metric} against {data.xlabel}, "
-          f"{len(data.curves)} curve(s): {labels}", file=sys.stdout)
-    return 0
-
-
-__all__ = [
-    "X_AXES",
-    "TensorBoardLogger",
-    "WandbLogger",
-    "add_plot_parser",
-    "cmd_plot",
-    "config_label",
-    "configurations",
-    "plot_runs",
-]
+__all__ = ["TensorBoardLogger", "WandbLogger"]

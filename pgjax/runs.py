@@ -30,10 +30,10 @@ import shutil
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -87,6 +87,41 @@ class TrainingInterrupted(KeyboardInterrupt):
                          f"{run_dir}")
         self.iteration = iteration
         self.run_dir = run_dir
+
+
+# The clock unique_run_dir reads; a module attribute so tests can freeze it.
+_clock: Callable[[], datetime.datetime] = datetime.datetime.now
+
+
+def unique_run_dir(root: str | Path, stem: str) -> Path:
+    """Create and return a new folder ``root/<stem>-<YYYYmmdd-HHMMSS>-<microseconds>``.
+
+    It is never an existing folder: when the name is taken (two runs started in the same
+    microsecond, or a folder made by hand), ``-2``, ``-3``, ... is appended.
+
+    Args:
+        root: the parent folder, created when missing.
+        stem: the start of the name, e.g. ``"CartPole-v1-ppo"``; no path separators.
+
+    Returns:
+        The new, empty folder.
+
+    Raises:
+        ValueError: ``stem`` is empty or holds a path separator.
+    """
+    seps = [s for s in (os.sep, os.altsep, "/") if s]
+    if not stem or stem in (".", "..") or any(s in stem for s in seps):
+        raise ValueError(f"stem={stem!r} must be a non-empty folder name without {seps}")
+    now = _clock()
+    base = Path(root) / f"{stem}-{now:%Y%m%d-%H%M%S}-{now.microsecond:06d}"
+    for n in range(1, 10_000):
+        path = base if n == 1 else base.with_name(f"{base.name}-{n}")
+        try:
+            path.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"could not find a free folder name like {str(base)!r}-N")
 
 
 def holds_run(path: Path) -> bool:
@@ -534,7 +569,9 @@ def _mean(x: np.ndarray) -> float | None:
 
 def config_labels(combos: Sequence[Mapping[str, float]], algo: str) -> list[str]:
     """``"learning_rate=0.001, gamma=0.99"`` per configuration (``algo`` without a sweep)."""
-    return [", ".join(f"{k}={v:g}" for k, v in c.items()) or algo for c in combos]
+    from pgjax.spec import config_label
+
+    return [config_label(c) or algo for c in combos]
 
 
 def complete_summary(eval_returns: np.ndarray, other_returns: np.ndarray | None,
@@ -591,15 +628,30 @@ def complete_summary(eval_returns: np.ndarray, other_returns: np.ndarray | None,
     }
 
 
+def read_config_json(file: Path) -> dict[str, Any]:
+    """A run folder's ``config.json`` as a dict (the one reader of that file).
+
+    Raises:
+        ValueError: it cannot be read or is not a JSON object.
+    """
+    import json
+
+    try:
+        config = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read {str(file)!r}: {exc}") from exc
+    if not isinstance(config, dict):
+        raise ValueError(f"{str(file)!r} must hold a JSON object")
+    return config
+
+
 def read_run_config(path: str | Path) -> dict[str, Any]:
-    """The ``config.json`` of a run folder (the one reader of a folder's configuration).
+    """The ``config.json`` of a run folder to resume.
 
     Raises:
         ValueError: ``path`` is not a run folder (no folder, no or a broken config.json,
             no checkpoint).
     """
-    import json
-
     folder = Path(path)
     if not folder.is_dir():
         raise ValueError(f"resume={str(path)!r} is not a run folder: no such folder")
@@ -607,15 +659,51 @@ def read_run_config(path: str | Path) -> dict[str, Any]:
     if not file.is_file():
         raise ValueError(f"resume={str(path)!r} is not a run folder: it has no config.json")
     try:
-        config = json.loads(file.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"resume={str(path)!r}: config.json cannot be read: {exc}") from exc
-    if not isinstance(config, dict) or not all(k in config for k in ("env", "algo")):
+        config = read_config_json(file)
+    except ValueError as exc:
+        raise ValueError(f"resume={str(path)!r}: {exc}") from exc
+    if not all(k in config for k in ("env", "algo")):
         raise ValueError(f"resume={str(path)!r}: config.json is not a run's configuration")
     if not (folder / "checkpoints").is_dir():
         raise ValueError(f"resume={str(path)!r} has no checkpoints/ folder: it was not "
                          "written by pgjax.train(out=...) or pgjax train")
     return config
+
+
+class RunRecord(NamedTuple):
+    """What a run folder recorded: its ``config.json`` and its metric rows by run."""
+
+    path: Path
+    config: dict[str, Any]
+    runs: dict[int, list[dict[str, Any]]]  # run -> its rows, by iteration, one per iteration
+    metrics: tuple[str, ...]
+
+
+def read_run_record(run_dir: str | Path) -> RunRecord:
+    """The ``config.json`` and ``metrics.jsonl`` of a run folder (plotting's reader).
+
+    Raises:
+        ValueError: not a run folder, or a file that cannot be read.
+    """
+    path = Path(run_dir)
+    missing = [name for name in ("config.json", "metrics.jsonl") if not (path / name).is_file()]
+    if missing:
+        what = "no such folder" if not path.is_dir() else f"no {' or '.join(missing)}"
+        raise ValueError(f"{str(path)!r} is not a run folder ({what}); a run folder is "
+                         "what `pgjax train --out` writes")
+    config = read_config_json(path / "config.json")
+    runs: dict[int, dict[int, dict[str, Any]]] = {}
+    names: dict[str, None] = {}
+    for row in read_jsonl(path / "metrics.jsonl"):
+        run, it = row.get("run", 0), row.get("iteration")
+        if not isinstance(run, int) or not isinstance(it, int):
+            raise ValueError(f"{str(path / 'metrics.jsonl')!r} has a row without an integer "
+                             f"run and iteration: {row!r}")
+        runs.setdefault(run, {})[it] = row  # a repeated iteration (a resume): the last wins
+        names.update(dict.fromkeys(k for k in row if k not in ("run", "iteration")))
+    by_run = {r: [rows[i] for i in sorted(rows)] for r, rows in sorted(runs.items())}
+    return RunRecord(path, config, by_run, tuple(names))
+
 
 
 __all__ = ["RunFolder", "TrainingInterrupted", "checkpoint_steps", "complete_summary",

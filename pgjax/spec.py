@@ -47,6 +47,33 @@ def grid(sweep: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
             for combo in itertools.product(*(sweep[n] for n in names))]
 
 
+def configurations(config: Mapping[str, Any]) -> list[dict[str, float]]:
+    """The configurations of a run's ``config.json``: the grid of its ``sweep``.
+
+    Args:
+        config: a run's settings; ``config["sweep"]`` is None or ``{name: [values]}``.
+
+    Returns:
+        ``[{name: value}]`` in ``itertools.product`` order (run ``r`` belongs to
+        configuration ``r // config["num_seeds"]``); ``[{}]`` without a sweep.
+
+    Raises:
+        ValueError: ``sweep`` is not a mapping of non-empty lists of numbers.
+    """
+    return grid(check_sweep(config.get("sweep")))
+
+
+def num_seeds_of(config: Mapping[str, Any]) -> int:
+    """``config["num_seeds"]`` (1 when missing); ``ValueError`` unless a positive integer."""
+    return check_count("num_seeds", config.get("num_seeds", 1))
+
+
+def config_label(combo: Mapping[str, float]) -> str:
+    """``"learning_rate=0.001, gamma=0.99"`` (``""`` for no sweep), as ``pgjax train``
+    labels its configurations."""
+    return ", ".join(f"{k}={v:g}" for k, v in combo.items())
+
+
 def _number(x: Any) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
@@ -236,4 +263,5 @@ def read_spec_file(path: str | Path, flag: str = "--config") -> RunSpec:
     return RunSpec.from_config(data, where)
 
 
-__all__ = ["DEFAULT_ALGO", "DEFAULT_ENV", "RUN_KEYS", "RunSpec", "grid", "read_spec_file"]
+__all__ = ["DEFAULT_ALGO", "DEFAULT_ENV", "RUN_KEYS", "RunSpec", "config_label", "configurations",
+           "grid", "num_seeds_of", "read_spec_file"]

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import datetime
 import json
 import math
+import numbers
 import os
 import secrets
 import warnings
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
@@ -27,8 +27,6 @@ FILLS = ("none", "carry")
 XSCALES = ("linear", "log")
 QUANTILES = (0.1, 0.9)
 
-# The clock unique_run_dir reads; a module attribute so tests can freeze it.
-_clock: Callable[[], datetime.datetime] = datetime.datetime.now
 
 
 def _check_option(name: str, value: object, allowed: Sequence[str]) -> None:
@@ -37,6 +35,22 @@ def _check_option(name: str, value: object, allowed: Sequence[str]) -> None:
 
 
 # --------------------------------------------------------------------------- JSON
+
+
+def scalar(value: Any) -> float | None:
+    """``value`` as a float, or None when it is None, NaN or not a number (a string)."""
+    if value is None or isinstance(value, str):
+        return None
+    if isinstance(value, numbers.Real):
+        x = float(value)
+    elif hasattr(value, "__array__") and np.ndim(value) == 0:  # a 0-d numpy or JAX array
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "biuf":
+            return None
+        x = float(arr)
+    else:
+        return None
+    return None if math.isnan(x) else x
 
 
 def json_safe(x: Any) -> Any:
@@ -282,37 +296,6 @@ def write_csv(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> None:
 
 
 # --------------------------------------------------------------------------- run folders
-
-
-def unique_run_dir(root: str | Path, stem: str) -> Path:
-    """Create and return a new folder ``root/<stem>-<YYYYmmdd-HHMMSS>-<microseconds>``.
-
-    It is never an existing folder: when the name is taken (two runs started in the same
-    microsecond, or a folder made by hand), ``-2``, ``-3``, ... is appended.
-
-    Args:
-        root: the parent folder, created when missing.
-        stem: the start of the name, e.g. ``"CartPole-v1-ppo"``; no path separators.
-
-    Returns:
-        The new, empty folder.
-
-    Raises:
-        ValueError: ``stem`` is empty or holds a path separator.
-    """
-    seps = [s for s in (os.sep, os.altsep, "/") if s]
-    if not stem or stem in (".", "..") or any(s in stem for s in seps):
-        raise ValueError(f"stem={stem!r} must be a non-empty folder name without {seps}")
-    now = _clock()
-    base = Path(root) / f"{stem}-{now:%Y%m%d-%H%M%S}-{now.microsecond:06d}"
-    for n in range(1, 10_000):
-        path = base if n == 1 else base.with_name(f"{base.name}-{n}")
-        try:
-            path.mkdir(parents=True, exist_ok=False)
-        except FileExistsError:
-            continue
-        return path
-    raise FileExistsError(f"could not find a free folder name like {str(base)!r}-N")
 
 
 # --------------------------------------------------------------------------- curves

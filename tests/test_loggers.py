@@ -16,14 +16,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pgjax.loggers import (
-    TensorBoardLogger,
-    WandbLogger,
-    add_plot_parser,
-    cmd_plot,
-    configurations,
-    plot_runs,
-)
+from pgjax.cli import add_plot_parser, cmd_plot
+from pgjax.loggers import TensorBoardLogger, WandbLogger
+from pgjax.plotting import plot_runs
+from pgjax.spec import configurations
 from pgjax.writers import metrics_rows
 
 

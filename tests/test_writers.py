@@ -23,8 +23,9 @@ import numpy as np
 import pytest
 from flax import struct
 
-from pgjax import callbacks, writers
+from pgjax import callbacks, runs
 from pgjax.callbacks import ProgressBar
+from pgjax.runs import unique_run_dir
 from pgjax.trainer import Progress
 from pgjax.writers import (
     curve_stats,
@@ -33,7 +34,6 @@ from pgjax.writers import (
     metrics_rows,
     plot_curves,
     plot_training_run,
-    unique_run_dir,
     write_csv,
     write_json,
     write_jsonl,
@@ -353,7 +353,7 @@ def test_unique_run_dir_never_reuses_a_folder(tmp_path: Path,
     assert a != b and a.is_dir() and b.is_dir() and a.parent == tmp_path / "runs"
     assert re.fullmatch(r"CartPole-v1-ppo-\d{8}-\d{6}-\d{6}(-\d+)?", a.name)
     frozen = datetime.datetime(2024, 5, 6, 7, 8, 9, 123)
-    monkeypatch.setattr(writers, "_clock", lambda: frozen)
+    monkeypatch.setattr(runs, "_clock", lambda: frozen)
     first = unique_run_dir(tmp_path, "run")
     (first / "metrics.jsonl").write_text("{}\n")
     second = unique_run_dir(tmp_path, "run")
