@@ -124,6 +124,26 @@ class Population(NamedTuple):
     center_episodes: int = 0
 
 
+class Loop(NamedTuple):
+    """How a method runs in the one trainer (``Learner.loop``): the trainer never asks
+    which kind of method it holds, it runs the method's loop.
+
+    Attributes:
+        rollout_env: ``rollout_env(env) -> env``, the stack the method's rollouts step
+            (the trainer resets it at ``init``; gradient learners add episode statistics
+            and automatic resets, gradient-free ones step the bare environment).
+        iterate: ``iterate(trainer, key, carry, hparams, env_params) -> (carry,
+            metrics)``, one iteration from the ``TrainCarry`` ``carry`` with the
+            iteration's key; ``trainer`` gives the run's environment, shape and layout.
+        nan_only: only NaN counts as non-finite in the method's metrics and state
+            (gradient-free methods keep a fitness of -inf on purpose).
+    """
+
+    rollout_env: Any
+    iterate: Any
+    nan_only: bool = False
+
+
 class Learner(NamedTuple):
     """A gradient method as a bundle of pure functions (built by a factory).
 
@@ -153,6 +173,8 @@ class Learner(NamedTuple):
             only at the environment boundary: Gaussian actions clipped to a ``Box``, or
             tanh-squashed and scaled into it (``None``: the identity).
         population: how the candidates act (``"candidates"`` mode only).
+        loop: the method's own ``Loop`` (``None``: the trainer's loop of its
+            ``rollout_mode``, ``"episodes"`` or ``"stream"``).
     """
 
     init: Any
@@ -164,3 +186,4 @@ class Learner(NamedTuple):
     spec: Any = None
     env_action: Any = None
     population: Population | None = None
+    loop: Loop | None = None

@@ -35,7 +35,7 @@ from pgjax.nets import ACTIVATIONS, GaussianHead, Network, make_policy
 from pgjax.rollout import EpisodeReturns, reset_batch, rollout_returns
 from pgjax.search.core import Searcher
 from pgjax.settings import check_fields, setting
-from pgjax.types import Array, Learner, Metrics, Population, PRNGKey, RunShape
+from pgjax.types import Array, Learner, Loop, Metrics, Population, PRNGKey, RunShape
 
 POLICIES = ("linear", "mlp")
 MIN_VARIANCE = 1e-8
@@ -208,10 +208,68 @@ def candidate_returns(key: PRNGKey, env: Environment, env_params: Any, network: 
                               common_random_numbers)
         return a, jnp.zeros(a.shape[:1], jnp.float32)
 
-    res = rollout_returns(k_run, env, env_params, act,
-                          reset_batch(k_reset, env, env_params, num * episodes, groups),
-                          max_steps, to_env_action(env.spec.action_space, squash=False), groups)
+    res = population_returns(k_reset, k_run, env, env_params, act, num * episodes, max_steps,
+                             to_env_action(env.spec.action_space, squash=False), groups)
     return res.returns.reshape(num, episodes)
+
+
+def population_returns(k_reset: PRNGKey, k_run: PRNGKey, env: Environment, env_params: Any,
+                       act_fn: Callable[[PRNGKey, Array], tuple[Array, Array]],
+                       num_envs: int, max_steps: int, env_action: Any,
+                       key_groups: int | None) -> EpisodeReturns:
+    """The episodes of a population (the one candidate evaluation of the trainer and of
+    ``candidate_returns``): ``num_envs`` fresh resets (key ``b mod key_groups`` each
+    with common random numbers) rolled out to their ends or ``max_steps``
+    (``rollout_returns``)."""
+    return rollout_returns(k_run, env, env_params, act_fn,
+                           reset_batch(k_reset, env, env_params, num_envs, key_groups),
+                           max_steps, env_action, key_groups)
+
+
+def _search_iterate(trainer: Any, key: PRNGKey, carry: Any, hparams: Any, params: Any
+                    ) -> tuple[Any, Metrics]:
+    """A gradient-free learner's iteration in the trainer (``Loop.iterate``): the
+    candidates' episodes, ``update`` (tell, then ask), and the current solution's greedy
+    episodes as ``center_return`` when the method asks for them."""
+    from pgjax.trainer import TrainCarry
+
+    learner, env = trainer.learner, trainer.env
+    pop = learner.population
+    k_reset, k_roll, k_update, k_center = jax.random.split(key, 4)
+    state = carry.learner_state
+    groups = pop.episodes_per_candidate if pop.common_random_numbers else None
+
+    def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+        return pop.act(k, state, obs)  # type: ignore[no-any-return]
+
+    res = population_returns(k_reset, k_roll, env, params, act_fn, trainer.num_envs,
+                             trainer.num_steps, learner.env_action, groups)
+    state, learner_metrics = learner.update(state, res, k_update, None)
+    env_steps = carry.env_steps + jnp.sum(res.lengths).astype(jnp.float32)
+    metrics = dict(learner_metrics)
+    metrics.update(
+        episode_return=jnp.mean(res.returns),
+        episode_length=jnp.mean(res.lengths.astype(jnp.float32)),
+        num_episodes=jnp.asarray(trainer.num_envs, jnp.int32),
+        env_steps=env_steps,
+        simulated_steps=res.simulated_steps,
+    )
+    if pop.center_episodes > 0:
+        k_reset, k_run = jax.random.split(k_center)
+
+        def greedy(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+            return learner.act(k, state, obs, True)  # type: ignore[no-any-return]
+
+        center = population_returns(k_reset, k_run, env, params, greedy,
+                                    pop.center_episodes, trainer.eval_max_steps,
+                                    learner.env_action, None)
+        metrics["center_return"] = jnp.mean(center.returns)
+    return TrainCarry(state, carry.rollout, carry.iteration + 1, env_steps,
+                      carry.key), metrics
+
+
+# Candidates' fitness needs returns only: the bare environment, no statistics or resets.
+SEARCH_LOOP = Loop(rollout_env=lambda env: env, iterate=_search_iterate, nan_only=True)
 
 
 def worst_for_nan(fitness: Array) -> Array:
@@ -310,7 +368,7 @@ def make_search_learner(env_spec: EnvSpec, config: SearchSettings, shape: RunSha
                             int(config.center_episodes))
     return Learner(init=init, act=act, update=update, rollout_mode="candidates",
                    distribution=center_distribution, value=None, spec=env_spec,
-                   env_action=env_action, population=population)
+                   env_action=env_action, population=population, loop=SEARCH_LOOP)
 
 
 def searcher_factory(make: MakeSearcher) -> Callable[..., Learner]:

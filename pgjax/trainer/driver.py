@@ -1,0 +1,355 @@
+"""The chunked driver: ``drive`` runs a trainer in compiled chunks, reports ``Progress``
+between them, calls its hooks (the run folder) and stops on non-finite values."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pgjax.distributed import multiprocess, to_host
+from pgjax.trainer.batched import BatchedTrainer
+from pgjax.trainer.loop import TrainCarry, Trainer, TrainOutput
+from pgjax.types import Array, Metrics, PRNGKey
+
+
+class Progress(NamedTuple):
+    """What progress callbacks receive.
+
+    ``phase`` is ``"compile"`` once, before compiling starts (``iteration`` 0), then
+    ``"train"`` after each compiled chunk. ``recent_return`` is the mean training return
+    (sampled actions) of the episodes that ended in the last chunk, over all runs (NaN if
+    none ended); ``env_steps`` counts steps of all runs.
+    """
+
+    iteration: int
+    num_iterations: int
+    env_steps: int
+    recent_return: float
+    elapsed_s: float
+    steps_per_s: float
+    eta_s: float
+    compile_s: float
+    phase: str = "train"
+
+
+def chunk_length(num_iterations: int, num_chunks: int) -> int:
+    """The iterations of one compiled chunk: the divisor of ``num_iterations`` closest below
+    ``num_iterations / num_chunks`` if it is at least half of that, else
+    ``ceil(num_iterations / num_chunks)`` (the last chunk then stops at the run's end)."""
+    target = max(1, num_iterations // max(1, num_chunks))
+    for length in range(target, (target + 1) // 2 - 1, -1):
+        if length > 0 and num_iterations % length == 0:
+            return length
+    return -(-num_iterations // max(1, num_chunks))
+
+
+class Timing(NamedTuple):
+    """Timing of a driven run: compile and run seconds, environment steps of all runs."""
+
+    compile_s: float
+    run_s: float
+    env_steps: float
+    env_steps_per_s: float
+
+
+# Metrics the trainer itself reports (episode statistics, step counts) and learner metrics
+# that are NaN by design (explained variance of a constant target); every other metric
+# comes from the learner's update and must be finite.
+TRAINER_METRICS = frozenset({"episode_return", "episode_length", "num_episodes", "env_steps",
+                             "simulated_steps", "center_return", "explained_variance"})
+
+
+class Chunk(NamedTuple):
+    """One compiled chunk that has run: what ``drive``'s hooks receive.
+
+    Attributes:
+        start: iterations done before the chunk.
+        done: iterations done after it.
+        carry: the carry after it (leading run axis for several runs).
+        metrics: the chunk's metrics as numpy arrays, ``[done - start]`` or
+            ``[runs, done - start]``.
+        progress: the ``Progress`` reported for it.
+    """
+
+    start: int
+    done: int
+    carry: TrainCarry
+    metrics: dict[str, np.ndarray]
+    progress: Progress
+
+
+class NonFinite(NamedTuple):
+    """Where a run first went non-finite: ``iteration`` (counted from 1), the ``metric``
+    (a learner metric, or ``"parameters"`` for the learner state) and the ``run``."""
+
+    iteration: int
+    metric: str
+    run: int
+
+
+class NonFiniteError(FloatingPointError):
+    """Training stopped because a loss or a parameter became NaN or infinite.
+
+    Attributes:
+        report: the ``NonFinite`` report.
+        checkpoint: the last good checkpoint's folder (``None`` without a run folder).
+    """
+
+    def __init__(self, report: NonFinite, checkpoint: str | None = None,
+                 folder: bool = False, several: bool = False):
+        where = f" in run {report.run}" if several else ""
+        if report.metric == "parameters":
+            what = f"the learner state (parameters) is not finite by iteration {report.iteration}"
+        else:
+            what = f"{report.metric} is not finite at iteration {report.iteration}"
+        last = (f"; the last good checkpoint is {checkpoint}" if checkpoint
+                else "; no checkpoint was written yet" if folder
+                else "; no checkpoint was written (no run folder)")
+        super().__init__(f"training stopped: {what}{where}{last}. Lower the learning rate or "
+                         "pass stop_on_nonfinite=False to train on")
+        self.report = report
+        self.checkpoint = checkpoint
+
+
+class Resume(NamedTuple):
+    """Where ``drive`` continues a run: the carry after ``done`` iterations, the metrics
+    of those iterations (numpy, iteration axis as ``program.time_axis``), the chunk length
+    the run was started with and the seconds it had run."""
+
+    carry: TrainCarry
+    done: int
+    metrics: dict[str, np.ndarray]
+    chunk: int
+    elapsed_s: float
+
+
+class DriveHooks:
+    """What ``drive`` calls between chunks besides the progress callback (the run folder
+    of ``pgjax.train(out=...)`` is one). Each method may raise to stop the run.
+
+    ``writes_checkpoints``: whether ``nonfinite`` can name a checkpoint (for the report of a
+    run that diverged before its first one)."""
+
+    writes_checkpoints = False
+
+    def chunk(self, chunk: Chunk) -> None:
+        """After every chunk whose metrics and parameters are finite."""
+
+    def nonfinite(self, chunk: Chunk, report: NonFinite) -> str | None:
+        """After a chunk that went non-finite; returns the last good checkpoint, if any."""
+        return None
+
+
+def _all_finite(tree: Any, nan_only: bool = False) -> Array:
+    check = (lambda x: ~jnp.isnan(x)) if nan_only else jnp.isfinite
+    leaves = [jnp.all(check(x)) for x in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, start: int,
+                     time_axis: int, nan_only: bool = False) -> NonFinite | None:
+    """The first non-finite learner metric of a chunk (iteration-wise, then by name), or
+    ``"parameters"`` at the chunk's end when only the state is non-finite; ``None`` when
+    everything is finite.
+
+    Args:
+        metrics: the chunk's metrics, ``[n]`` or ``[runs, n]``.
+        state_finite: ``[]`` or ``[runs]`` booleans, the learner state finite per run.
+        start: iterations done before the chunk.
+        time_axis: the iteration axis of ``metrics`` (0 or 1).
+        nan_only: only NaN counts (gradient-free methods keep -inf fitness on purpose).
+    """
+    first: NonFinite | None = None
+    for name in sorted(metrics):
+        if name in TRAINER_METRICS or name.startswith("info/"):
+            continue
+        values = np.asarray(metrics[name])
+        if not np.issubdtype(values.dtype, np.inexact):
+            continue
+        bad = np.isnan(values) if nan_only else ~np.isfinite(values)
+        if not bad.any():
+            continue
+        runs_first = np.moveaxis(bad, time_axis, -1).reshape(-1, bad.shape[time_axis])
+        run, it = min((int(np.argmax(row)), r) for r, row in enumerate(runs_first)
+                      if row.any())[::-1]
+        found = NonFinite(start + it + 1, name, run)
+        if first is None or found.iteration < first.iteration:
+            first = found
+    if first is not None:
+        return first
+    finite = np.atleast_1d(np.asarray(state_finite))
+    if not finite.all():
+        n = np.asarray(next(iter(metrics.values()))).shape[time_axis] if metrics else 0
+        return NonFinite(start + n, "parameters", int(np.argmin(finite)))
+    return None
+
+
+def drive(
+    program: Trainer | BatchedTrainer,
+    key: PRNGKey,
+    hparams: Any,
+    callback: Callable[[Progress], None] | None = None,
+    num_chunks: int = 20,
+    *,
+    chunk: int | None = None,
+    resume: Resume | None = None,
+    hooks: DriveHooks | None = None,
+    stop_on_nonfinite: bool = True,
+) -> tuple[TrainOutput, Timing]:
+    """Run a trainer in compiled chunks, reporting progress between them.
+
+    The chunks are one compiled ``run`` of ``chunk_length(num_iterations, num_chunks)``
+    iterations each (one chunk when there is no callback and no ``chunk``), so the results
+    equal one call of the whole run; a resumed run uses the chunk length it started with
+    and continues bitwise as if it had never stopped.
+
+    Args:
+        program: a ``Trainer`` (``key`` is one key) or a ``BatchedTrainer`` (``key`` is
+            ``[R]`` keys).
+        key: PRNG key(s).
+        hparams: the hyperparameters as ``program.init`` takes them.
+        callback: called with a ``Progress`` before compiling and after each chunk; a
+            callback with a ``close()`` method is closed when the run ends or fails.
+        num_chunks: about how many chunks (and progress reports) to use.
+        chunk: iterations per chunk, instead of the length ``num_chunks`` gives.
+        resume: continue from this point instead of ``program.init(key, hparams)``.
+        hooks: called after each chunk (checkpoints, metric files).
+        stop_on_nonfinite: raise ``NonFiniteError`` after a chunk in which a learner
+            metric or the learner state became NaN or infinite.
+
+    Returns:
+        ``(TrainOutput, Timing)``; the output's metrics are concatenated over the chunks.
+    """
+    try:
+        return _drive(program, key, hparams, callback, num_chunks, chunk, resume,
+                      hooks or DriveHooks(), stop_on_nonfinite)
+    finally:
+        close = getattr(callback, "close", None)
+        if callable(close):  # a progress bar stops its compile ticker, even on errors
+            close()
+
+
+def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
+           callback: Callable[[Progress], None] | None, num_chunks: int, chunk: int | None,
+           resume: Resume | None, hooks: DriveHooks, stop_on_nonfinite: bool
+           ) -> tuple[TrainOutput, Timing]:
+    num_iterations = program.num_iterations
+    if resume is not None:
+        chunk = resume.chunk
+    elif chunk is None:
+        # every process must cut the run alike, whether or not it shows progress
+        chunk = chunk_length(num_iterations, num_chunks) if callback or multiprocess() \
+            else num_iterations
+    if not 1 <= chunk <= num_iterations:
+        raise ValueError(f"chunk={chunk} is not allowed: 1 .. {num_iterations} iterations")
+    time_axis = program.time_axis
+    t0 = time.perf_counter()
+    done = 0 if resume is None else int(resume.done)
+    if callback is not None:
+        callback(Progress(done, num_iterations, 0, math.nan, 0.0, 0.0, math.nan, 0.0,
+                          "compile"))
+    # The initial state is ready before the chunks are compiled and dispatched, so
+    # compile_s is compile time and no chunk waits on the pool for its inputs.
+    if resume is None:
+        carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
+    else:
+        carry = resume.carry
+    # One compiled chunk serves every chunk; when the chunks do not divide the run, the
+    # last one masks the iterations past its end.
+    # The chunk takes and returns the carry's leaves (a flat list), so that the compiled
+    # chunk's input shardings can be read back without rebuilding the carry's classes.
+    leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
+    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
+    if done < num_iterations:  # (a resumed run that had ended compiles nothing)
+        limit = num_iterations if num_iterations % chunk else None
+        length = chunk
+
+        def run_flat(leaves: list[Array], h: list[Array], i0: Array
+                     ) -> tuple[list[Array], Metrics]:
+            c, m = program.run(jax.tree.unflatten(carry_def, leaves),
+                               jax.tree.unflatten(hparams_def, h), length, start=i0,
+                               limit=limit)
+            return jax.tree.leaves(c), m
+
+        compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
+                                           jnp.zeros((), jnp.int32)).compile()
+        # On a mesh the partitioner may lay the carry out otherwise than it came in: every
+        # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
+        carry_in = compiled.input_shardings[0][0]
+        sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
+        nan_only = program.nan_only
+        finite_fn = jax.jit(lambda c: _finite_per_run(program, c, nan_only))
+    compile_s = time.perf_counter() - t0
+    chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
+    start = time.perf_counter()
+    offset = 0.0 if resume is None else float(resume.elapsed_s)
+    first_done, steps0 = done, _steps_before(chunks, time_axis)
+    while done < num_iterations:
+        if sharded:
+            leaves = jax.device_put(leaves, carry_in)
+        leaves, metrics = compiled(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
+        carry = jax.tree.unflatten(carry_def, leaves)
+        host = {k: np.asarray(v) for k, v in to_host(metrics).items()}
+        if done + chunk > num_iterations:
+            valid = num_iterations - done
+            host = {k: np.take(v, np.arange(valid), axis=time_axis) for k, v in host.items()}
+        before, done = done, min(done + chunk, num_iterations)
+        chunks.append(host)
+        steps = float(np.sum(np.asarray(to_host(carry.env_steps))))
+        elapsed = time.perf_counter() - start
+        returns = host["episode_return"]
+        recent = float(np.nanmean(returns)) if np.isfinite(returns).any() else math.nan
+        progress = Progress(
+            iteration=done, num_iterations=num_iterations, env_steps=int(steps),
+            recent_return=recent, elapsed_s=offset + elapsed,
+            steps_per_s=(steps - steps0) / max(elapsed, 1e-9),
+            eta_s=elapsed / (done - first_done) * (num_iterations - done),
+            compile_s=compile_s,
+        )
+        record = Chunk(before, done, carry, host, progress)
+        if stop_on_nonfinite:
+            report = nonfinite_report(host, np.asarray(to_host(finite_fn(carry))), before,
+                                      time_axis, nan_only)
+            if report is not None:
+                raise NonFiniteError(report, hooks.nonfinite(record, report),
+                                     hooks.writes_checkpoints, time_axis == 1)
+        if callback is not None:
+            callback(progress)
+        hooks.chunk(record)
+    jax.block_until_ready(carry)
+    run_s = time.perf_counter() - start
+    metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
+    eval_returns = to_host(jax.jit(program.finish)(carry))
+    total = float(np.sum(np.asarray(to_host(carry.env_steps))))
+    # Spread over several processes, the state comes back whole on each (as numpy).
+    state = to_host(carry.learner_state) if multiprocess() else carry.learner_state
+    out = program.finalize(TrainOutput(state, metrics, eval_returns))
+    return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9))
+
+
+def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
+    """Environment steps (all runs) at the end of the last of ``chunks`` (0 if none)."""
+    if not chunks or "env_steps" not in chunks[-1]:
+        return 0.0
+    steps = np.asarray(chunks[-1]["env_steps"])
+    if steps.shape[time_axis] == 0:
+        return 0.0
+    return float(np.sum(np.take(steps, -1, axis=time_axis)))
+
+
+def _finite_per_run(program: Trainer | BatchedTrainer, carry: TrainCarry, nan_only: bool
+                    ) -> Array:
+    """Whether each run's learner state is finite: ``[]`` for one run, ``[runs]``."""
+    if isinstance(program, BatchedTrainer) and program.num_runs > 1:
+        return jax.vmap(lambda s: _all_finite(s, nan_only))(  # type: ignore[no-any-return]
+            carry.learner_state)
+    return _all_finite(carry.learner_state, nan_only)
+
+
