@@ -11,6 +11,19 @@ import numpy as np
 from pgjax.types import Array, Learner, PRNGKey
 
 
+def policy_action(learner: Learner, state: Any, obs: Array, deterministic: bool,
+                  key: PRNGKey | None = None) -> Array:
+    """The environment's action of a trained learner: the mode (or a sample with ``key``)
+    of its distribution at ``obs[B, *obs_shape]`` (its observation normalisation applied),
+    mapped by its ``env_action``; ``[B, *action_shape]``. The one "act with a trained
+    state" of exported and saved policies."""
+    dist = learner.distribution(state, obs)
+    action = dist.mode() if deterministic else dist.sample(key)
+    if learner.env_action is not None:
+        action = learner.env_action(action)
+    return action  # type: ignore[no-any-return]
+
+
 def export_policy(
     learner: Learner, state: Any, deterministic: bool = True
 ) -> Callable[..., Any]:
@@ -32,11 +45,7 @@ def export_policy(
     dtype = np.dtype(space.dtype) if space is not None else np.dtype(np.float32)
 
     def act(obs: Array, key: PRNGKey | None) -> Array:
-        dist = learner.distribution(state, obs)
-        action = dist.mode() if deterministic else dist.sample(key)
-        if learner.env_action is not None:
-            action = learner.env_action(action)
-        return action  # type: ignore[no-any-return]
+        return policy_action(learner, state, obs, deterministic, key)
 
     compiled = jax.jit(act)
 

@@ -22,6 +22,42 @@ def init_stats(shape: tuple[int, ...]) -> RunningStats:
     return RunningStats(jnp.zeros(shape), jnp.ones(shape), jnp.asarray(1e-4))
 
 
+def merge_moments(count: Array, mean: Array, var: Array, batch_count: Array,
+                  batch_mean: Array, batch_var: Array) -> tuple[Array, Array, Array]:
+    """The count, mean and (population) variance of two sets of values merged (Chan et
+    al.): the one pairwise merge of running statistics (``update_stats``, the search's
+    observation filter). With ``batch_count == 0`` the result is the first set's only
+    where the caller keeps it (the variance divides by ``max(count + batch_count, 1)``).
+
+    Args:
+        count, mean, var: the first set (``[]``, ``[*shape]``, ``[*shape]``).
+        batch_count, batch_mean, batch_var: the second.
+
+    Returns:
+        ``(count, mean, var)`` of both.
+    """
+    total = count + batch_count
+    safe = jnp.maximum(total, 1.0)
+    delta = batch_mean - mean
+    new_mean = mean + delta * batch_count / safe
+    m2 = var * count + batch_var * batch_count + delta**2 * count * batch_count / safe
+    return total, new_mean, m2 / safe
+
+
+def pool_moments(counts: Array, means: Array, variances: Array) -> tuple[Array, Array, Array]:
+    """The count, mean and (population) variance of ``B`` groups pooled at once:
+    ``counts[B, 1, ...]``, ``means[B, *shape]``, ``variances[B, *shape]`` (the
+    environments of a rollout, ``pgjax.rollout.rollout_returns``).
+
+    Returns:
+        ``(count[], mean[*shape], var[*shape])``.
+    """
+    count = jnp.sum(counts)
+    mean = jnp.sum(counts * means, axis=0) / jnp.maximum(count, 1.0)
+    var = jnp.sum(counts * (variances + (means - mean) ** 2), axis=0) / jnp.maximum(count, 1.0)
+    return count, mean, var
+
+
 def update_stats(stats: RunningStats, x: Array, mask: Array | None = None) -> RunningStats:
     """Merge a batch ``x[N, *shape]`` (rows where ``mask``) into ``stats``."""
     w = jnp.ones(x.shape[:1]) if mask is None else mask.astype(jnp.float32)
@@ -29,11 +65,9 @@ def update_stats(stats: RunningStats, x: Array, mask: Array | None = None) -> Ru
     n = jnp.sum(w)
     batch_mean = jnp.sum(wx * x, axis=0) / jnp.maximum(n, 1.0)
     batch_var = jnp.sum(wx * (x - batch_mean) ** 2, axis=0) / jnp.maximum(n, 1.0)
-    total = stats.weight + n
-    delta = batch_mean - stats.mean
-    mean = stats.mean + delta * n / total
-    m2 = stats.var * stats.weight + batch_var * n + delta**2 * stats.weight * n / total
-    new = RunningStats(mean, m2 / total, total)
+    total, mean, var = merge_moments(stats.weight, stats.mean, stats.var, n, batch_mean,
+                                     batch_var)
+    new = RunningStats(mean, var, total)
     empty = n == 0
     return RunningStats(*(jnp.where(empty, a, b) for a, b in zip(stats, new, strict=True)))
 

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.envs.spaces import Box, Discrete
+from pgjax.export import policy_action
 from pgjax.types import Array, Learner, PRNGKey
 from pgjax.writers import json_safe, write_json
 
@@ -46,20 +47,13 @@ def space_json(space: Discrete | Box) -> dict[str, Any]:
             "high": json_safe(np.asarray(high, np.float64))}
 
 
-def _normalisers(state: Any, obs_shape: tuple[int, ...]) -> list[dict[str, Any]]:
-    """Observation statistics in a learner state: every ``(mean, var)`` record
-    (``RunningStats``, ``ObsFilter``) whose mean has the observations' shape."""
-
-    def is_stats(x: Any) -> bool:
-        return hasattr(x, "_fields") and {"mean", "var"} <= set(x._fields)
-
-    found = []
-    for path, x in jax.tree_util.tree_flatten_with_path(state, is_leaf=is_stats)[0]:
-        if is_stats(x) and tuple(np.shape(x.mean)) == tuple(obs_shape):
-            found.append({"path": jax.tree_util.keystr(path),
-                          "mean": json_safe(np.asarray(x.mean)),
-                          "var": json_safe(np.asarray(x.var))})
-    return found
+def _normalisers(learner: Learner, state: Any) -> list[dict[str, Any]]:
+    """The observation statistics the learner declares (``Learner.observation_stats``):
+    ``[{"mean", "var"}]``, empty for a policy that does not normalise."""
+    if learner.observation_stats is None:
+        return []
+    stats = learner.observation_stats(state)
+    return [{"mean": json_safe(np.asarray(stats.mean)), "var": json_safe(np.asarray(stats.var))}]
 
 
 def _act_fns(learner: Learner, state: Any) -> tuple[Any, Any]:
@@ -67,15 +61,11 @@ def _act_fns(learner: Learner, state: Any) -> tuple[Any, Any]:
         raise ValueError("this learner does not expose its policy distribution, so its "
                          "policy cannot be saved")
 
-    def finish(action: Array) -> Array:
-        return learner.env_action(action) if learner.env_action is not None else action
-
     def greedy(obs: Array) -> Array:
-        return finish(learner.distribution(state, obs).mode())
+        return policy_action(learner, state, obs, True)
 
     def sample(key_data: Array, obs: Array) -> Array:
-        key = jax.random.wrap_key_data(key_data)
-        return finish(learner.distribution(state, obs).sample(key))
+        return policy_action(learner, state, obs, False, jax.random.wrap_key_data(key_data))
 
     return greedy, sample
 
@@ -137,7 +127,7 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
         "format": POLICY_FORMAT,
         "observation_space": space_json(obs_space),
         "action_space": space_json(act_space),
-        "observation_normalizer": _normalisers(state, tuple(obs_space.shape)),
+        "observation_normalizer": _normalisers(learner, state),
         "parameters": {k: list(v.shape) for k, v in arrays.items()},
         "files": {"greedy": "greedy.jaxexport", "sample": "sample.jaxexport",
                   "params": "params.npz"},

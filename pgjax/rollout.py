@@ -10,6 +10,7 @@ import jax.numpy as jnp
 
 from pgjax.envs.core import Environment
 from pgjax.envs.wrappers import AutoReset, EpisodeStats
+from pgjax.normalize import pool_moments
 from pgjax.ops import block_length
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
@@ -137,6 +138,59 @@ def rollout_stream(
     return jax.lax.scan(scan_step, carry, xs)  # type: ignore[no-any-return]
 
 
+class _Blocks(NamedTuple):
+    """The loop state of ``_scan_blocks``: blocks run, the scan's carry, the outputs."""
+
+    block: Array
+    carry: Any
+    outputs: Any
+
+
+def _scan_blocks(step: Callable[[Any, Any], tuple[Any, Any]], carry: Any, xs: Any,
+                 num_steps: int, alive: Callable[[Any], Array], keep_outputs: bool
+                 ) -> tuple[Any, Array, Any]:
+    """``lax.scan(step, carry, xs)`` over ``num_steps`` steps, run in blocks of
+    ``block_length(num_steps)`` steps inside a ``while_loop`` that stops after the first
+    block at whose end no entry of ``alive(carry)`` is true: the one early-stopping loop of
+    the whole-episode rollouts. The outputs (``keep_outputs``) are written into a
+    ``[num_steps, ...]`` buffer once per block; steps never run leave zeros.
+
+    Returns:
+        ``(carry, blocks_run, outputs)`` (``outputs`` is ``None`` without
+        ``keep_outputs``).
+    """
+    block = block_length(num_steps)
+    num_blocks = num_steps // block
+    block_xs = jax.tree.map(lambda x: x.reshape((num_blocks, block) + x.shape[1:]), xs)
+    outputs = None
+    if keep_outputs:
+        example = jax.eval_shape(step, carry, jax.tree.map(lambda x: x[0], xs))[1]
+        outputs = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
+
+    def cond(state: _Blocks) -> Array:
+        return (state.block < num_blocks) & jnp.any(alive(state.carry))
+
+    def loop(state: _Blocks) -> _Blocks:
+        i = state.block
+        c, chunk = jax.lax.scan(step, state.carry, jax.tree.map(lambda x: x[i], block_xs))
+        out = state.outputs
+        if keep_outputs:
+            out = jax.tree.map(
+                lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0),
+                out, chunk)
+        return _Blocks(i + 1, c, out)
+
+    final = jax.lax.while_loop(cond, loop, _Blocks(jnp.zeros((), jnp.int32), carry, outputs))
+    return final.carry, final.block, final.outputs
+
+
+class _EpisodesCarry(NamedTuple):
+    """The scan carry of ``rollout_episodes``: the environments and which still run."""
+
+    rollout: RolloutCarry
+    alive: Array
+
+
 def rollout_episodes(
     key: PRNGKey,
     env: Environment,
@@ -164,36 +218,15 @@ def rollout_episodes(
     xs, alive0 = _step_inputs(key, env, env_params, carry, num_steps, predraw=False)
     one_step = _step_fn(env, env_params, act_fn, True, env_action)
 
-    def scan_step(state: tuple[RolloutCarry, Array], step_xs: Any
-                  ) -> tuple[tuple[RolloutCarry, Array], Transition]:
-        c, a, trans = one_step(*state, step_xs)
-        return (c, a), trans
+    def scan_step(state: _EpisodesCarry, step_xs: Any) -> tuple[_EpisodesCarry, Transition]:
+        c, a, trans = one_step(state.rollout, state.alive, step_xs)
+        return _EpisodesCarry(c, a), trans
 
-    # Steps run in blocks (a scan inside a while loop), so the buffer is written once per
-    # block and the loop can stop early.
-    block = block_length(num_steps)
-    _, _, example = jax.eval_shape(one_step, carry, alive0, jax.tree.map(lambda x: x[0], xs))
-    buffer = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
-    block_xs = jax.tree.map(lambda x: x.reshape((num_steps // block, block) + x.shape[1:]), xs)
-
-    def cond(state: tuple[Array, RolloutCarry, Array, Transition]) -> Array:
-        i, _, alive, _ = state
-        return (i < num_steps // block) & jnp.any(alive)
-
-    def loop(
-        state: tuple[Array, RolloutCarry, Array, Transition]
-    ) -> tuple[Array, RolloutCarry, Array, Transition]:
-        i, c, alive, buf = state
-        (c, alive), chunk = jax.lax.scan(scan_step, (c, alive),
-                                         jax.tree.map(lambda x: x[i], block_xs))
-        buf = jax.tree.map(
-            lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0), buf, chunk
-        )
-        return i + 1, c, alive, buf
-
-    _, carry, alive, batch = jax.lax.while_loop(
-        cond, loop, (jnp.zeros((), jnp.int32), carry, alive0, buffer)
-    )
+    # Steps run in blocks, so the buffer is written once per block and the loop can stop
+    # early.
+    final, _, batch = _scan_blocks(scan_step, _EpisodesCarry(carry, alive0), xs, num_steps,
+                                   lambda state: state.alive, keep_outputs=True)
+    carry = final.rollout
     last = batch.valid[-1] & ~batch.terminated[-1] & ~batch.truncated[-1]
     batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | last))
     return carry, batch
@@ -270,10 +303,9 @@ class EpisodeReturns(NamedTuple):
 
 
 class _ReturnsCarry(NamedTuple):
-    """The loop state of ``rollout_returns``: the block index, the environments, and the
-    per-environment sums (observations as offsets from the first one)."""
+    """The scan carry of ``rollout_returns``: the environments and the per-environment
+    sums (observations as offsets from the first one)."""
 
-    block: Array
     env_state: Any
     obs: Any
     alive: Array
@@ -320,9 +352,6 @@ def rollout_returns(
     act_keys, env_keys = keys[:, 0], keys[:, 1:]
     if key_groups is not None:
         env_keys = jnp.tile(env_keys, (1, num_envs // width))
-    block = block_length(num_steps)
-    act_blocks = act_keys.reshape((num_steps // block, block))
-    env_blocks = env_keys.reshape((num_steps // block, block, num_envs))
     # Observations are summed as offsets from each environment's first one, so the
     # per-environment variance keeps its digits when the mean is large next to the spread.
     obs0 = jnp.asarray(carry.obs, jnp.float32)
@@ -342,30 +371,22 @@ def rollout_returns(
         d = jnp.where(live_obs, d, 0.0)
         done = ts.terminated | ts.truncated
         return _ReturnsCarry(
-            acc.block, env_state, ts.obs, acc.alive & ~done,
+            env_state, ts.obs, acc.alive & ~done,
             acc.ret + jnp.where(acc.alive, ts.reward, 0.0),
             acc.length + acc.alive.astype(jnp.int32), acc.obs_sum + d, acc.obs_sq + d * d,
         ), None
 
-    def cond(acc: _ReturnsCarry) -> Array:
-        return (acc.block < num_steps // block) & jnp.any(acc.alive)
-
-    def loop(acc: _ReturnsCarry) -> _ReturnsCarry:
-        acc, _ = jax.lax.scan(one_step, acc, (act_blocks[acc.block], env_blocks[acc.block]))
-        return acc._replace(block=acc.block + 1)
-
-    acc0 = _ReturnsCarry(jnp.zeros((), jnp.int32), carry.env_state, carry.obs,
-                         jnp.ones((num_envs,), bool), jnp.zeros((num_envs,), jnp.float32),
-                         jnp.zeros((num_envs,), jnp.int32), zeros_obs, zeros_obs)
-    acc = jax.lax.while_loop(cond, loop, acc0)
+    acc0 = _ReturnsCarry(carry.env_state, carry.obs, jnp.ones((num_envs,), bool),
+                         jnp.zeros((num_envs,), jnp.float32), jnp.zeros((num_envs,), jnp.int32),
+                         zeros_obs, zeros_obs)
+    acc, blocks, _ = _scan_blocks(one_step, acc0, (act_keys, env_keys), num_steps,
+                                  lambda a: a.alive, keep_outputs=False)
     # Per-environment moments, merged across environments (Chan et al.).
     n_b = acc.length.astype(jnp.float32).reshape((-1,) + (1,) * (obs0.ndim - 1))
     offset = acc.obs_sum / jnp.maximum(n_b, 1.0)
     mean_b = obs0 + offset
     var_b = jnp.maximum(acc.obs_sq / jnp.maximum(n_b, 1.0) - offset**2, 0.0)
     count = jnp.sum(acc.length).astype(jnp.float32)
-    mean = jnp.sum(n_b * mean_b, axis=0) / jnp.maximum(count, 1.0)
-    var = jnp.sum(n_b * (var_b + (mean_b - mean) ** 2), axis=0) / jnp.maximum(count, 1.0)
-    blocks = acc.block
+    _, mean, var = pool_moments(n_b, mean_b, var_b)
     return EpisodeReturns(acc.ret, acc.length, count, mean, var,
-                          (blocks * block * num_envs).astype(jnp.float32))
+                          (blocks * block_length(num_steps) * num_envs).astype(jnp.float32))

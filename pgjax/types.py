@@ -175,6 +175,9 @@ class Learner(NamedTuple):
         population: how the candidates act (``"candidates"`` mode only).
         loop: the method's own ``Loop`` (``None``: the trainer's loop of its
             ``rollout_mode``, ``"episodes"`` or ``"stream"``).
+        observation_stats: ``observation_stats(state) -> record`` with ``mean`` and
+            ``var`` fields, the observation statistics the policy normalises by (saved
+            policies record them); ``None``: the policy does not normalise.
     """
 
     init: Any
@@ -187,3 +190,4 @@ class Learner(NamedTuple):
     env_action: Any = None
     population: Population | None = None
     loop: Loop | None = None
+    observation_stats: Any = None

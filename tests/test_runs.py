@@ -408,3 +408,26 @@ def test_a_device_request_that_cannot_be_met_writes_nothing(
     assert main(["train", "--devices", "two", "--out", str(out), "--quiet"]) == 2
     assert "--devices='two' is not allowed" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("algo", "settings", "normalises"), [
+    ("cem", {}, False),  # its state holds (mean, var[D]): no observation statistics
+    ("ars_v2", {}, True),
+    ("ppo", {"normalize_observations": True}, True),
+    ("ppo", {}, False),
+])
+def test_a_saved_policy_records_the_statistics_its_learner_declares(
+        tmp_path: Path, algo: str, settings: dict[str, Any], normalises: bool) -> None:
+    from pgjax.policies import save_policy
+
+    trainer, hparams = pgjax.make_trainer("CartPole-v1", algo, **settings)
+    learner = trainer.learner
+    state = jax.jit(learner.init)(jax.random.key(0), hparams)
+    save_policy(tmp_path / "p", learner, state)
+    recorded = json.loads((tmp_path / "p" / "policy.json").read_text())
+    stats = recorded["observation_normalizer"]
+    assert len(stats) == int(normalises)
+    if normalises:
+        declared = learner.observation_stats(state)
+        assert stats[0]["mean"] == np.asarray(declared.mean).tolist()
+        assert stats[0]["var"] == np.asarray(declared.var).tolist()

@@ -195,6 +195,12 @@ def actor_critic_loss(
                   "approx_kl": approx_kl, "clip_fraction": clip_frac}
 
 
+def _obs_stats(state: ActorCriticState) -> RunningStats:
+    """Where an actor-critic state keeps its observation statistics
+    (``Learner.observation_stats``)."""
+    return state.obs_stats
+
+
 def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) -> Learner:
     """Build PPO or A2C for an environment spec and a run shape (streaming rollouts).
 
@@ -354,4 +360,5 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
 
     return Learner(init=init, act=act, update=update, rollout_mode="stream",
                    distribution=distribution, value=value_fn, spec=spec,
-                   env_action=env_action)
+                   env_action=env_action,
+                   observation_stats=_obs_stats if cfg.normalize_observations else None)

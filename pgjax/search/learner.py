@@ -32,6 +32,7 @@ from jax.flatten_util import ravel_pytree
 from pgjax.distributions import env_action as to_env_action
 from pgjax.envs.core import Environment, EnvSpec
 from pgjax.nets import ACTIVATIONS, GaussianHead, Network, make_policy
+from pgjax.normalize import merge_moments
 from pgjax.rollout import EpisodeReturns, reset_batch, rollout_returns
 from pgjax.search.core import Searcher
 from pgjax.settings import check_fields, setting
@@ -90,12 +91,7 @@ def init_filter(shape: tuple[int, ...]) -> ObsFilter:
 def merge_filter(f: ObsFilter, count: Array, mean: Array, var: Array) -> ObsFilter:
     """Merge a batch's ``count``, ``mean`` and population ``var`` (Chan et al.): the result
     is the mean and variance of all observations of both."""
-    total = f.num_seen + count
-    safe = jnp.maximum(total, 1.0)
-    delta = mean - f.mean
-    new_mean = f.mean + delta * count / safe
-    m2 = f.var * f.num_seen + var * count + delta**2 * f.num_seen * count / safe
-    new = ObsFilter(total, new_mean, m2 / safe)
+    new = ObsFilter(*merge_moments(f.num_seen, f.mean, f.var, count, mean, var))
     return jax.tree.map(lambda a, b: jnp.where(count > 0, b, a), f, new)
 
 
@@ -294,6 +290,11 @@ class SearchState(NamedTuple):
 MakeSearcher = Callable[[Any, int, int], Searcher]
 
 
+def _obs_filter(state: SearchState) -> ObsFilter:
+    """Where a search state keeps its observation filter (``Learner.observation_stats``)."""
+    return state.obs_filter
+
+
 def make_search_learner(env_spec: EnvSpec, config: SearchSettings, shape: RunShape,
                         make_searcher: MakeSearcher, network: Network | None = None
                         ) -> Learner:
@@ -368,7 +369,8 @@ def make_search_learner(env_spec: EnvSpec, config: SearchSettings, shape: RunSha
                             int(config.center_episodes))
     return Learner(init=init, act=act, update=update, rollout_mode="candidates",
                    distribution=center_distribution, value=None, spec=env_spec,
-                   env_action=env_action, population=population, loop=SEARCH_LOOP)
+                   env_action=env_action, population=population, loop=SEARCH_LOOP,
+                   observation_stats=_obs_filter if normalize else None)
 
 
 def searcher_factory(make: MakeSearcher) -> Callable[..., Learner]:
