@@ -20,6 +20,7 @@ import ast
 import importlib
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -289,8 +290,18 @@ def _plot_run(result: Any, out: Path) -> None:
                       title=f"{result.config['algo']} on {result.config['env']}")
 
 
+def _load_plotting() -> None:
+    """Import what ``plot_training_run`` draws with (about 0.6 s here), off the main
+    thread; an import that fails here fails again, and is reported, where it is used."""
+    try:
+        import matplotlib.backends.backend_agg  # noqa: F401
+        import matplotlib.figure  # noqa: F401
+    except Exception:  # noqa: S110
+        pass
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    """``pgjax train``: parse -> spec -> plan -> print -> run -> print."""
+    """``pgjax train``: the flags as a RunSpec, its plan printed, run, and the result printed."""
     from pgjax import distributed
     from pgjax.callbacks import ProgressBar
     from pgjax.planner import plan, run
@@ -299,6 +310,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     # Everything is parsed and checked before anything is compiled or written.
     _start_processes(args)
+    # matplotlib (the learning curve drawn at the end) loads while the run compiles
+    threading.Thread(target=_load_plotting, daemon=True).start()
     primary = distributed.is_primary()
     if args.no_cache:
         import jax
