@@ -298,6 +298,9 @@ class GaitServo(Wrapper):
         ctrl = self.kp * (target[a.target_index] - q) - self.kd * qd
         return jnp.clip(ctrl, a.ctrl_low, a.ctrl_high)
 
+    def inner_state(self, state: GaitState) -> Any:
+        return state.inner
+
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[GaitState, TimeStep]:
         inner, _ = self.env.reset(key, params)
         count = jnp.zeros((), jnp.int32)

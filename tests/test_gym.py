@@ -17,7 +17,7 @@ import sys
 import textwrap
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium
 import jax
@@ -703,3 +703,42 @@ def test_gymnasium_is_imported_only_on_use() -> None:
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=1200)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+class _CountState(NamedTuple):
+    base: Any
+    count: Any
+
+
+class _Counting(pgjax.Wrapper):
+    """A wrapper whose state holds the inner one as ``.base``; ``declared`` says so."""
+
+    def __init__(self, env: Any, declared: bool):
+        super().__init__(env)
+        self.declared = declared
+
+    def inner_state(self, state: _CountState) -> Any:
+        return state.base if self.declared else state
+
+    def reset_env(self, key: Any, params: Any) -> Any:
+        state, ts = self.env.reset(key, params)
+        return _CountState(state, jnp.zeros((), jnp.int32)), ts
+
+    def step_env(self, key: Any, state: _CountState, action: Any, params: Any,
+                 predrawn: Any = None) -> Any:
+        inner, ts = self.env.step(key, state.base, action, params, predrawn)
+        return _CountState(inner, state.count + 1), ts
+
+
+def test_rendering_reaches_the_drawn_state_through_what_wrappers_declare() -> None:
+    env, params = pgjax.make("CartPole-v1")
+    wrapped = _Counting(EpisodeStats(env), declared=True)
+    assert wrapped.unwrapped_state(wrapped.reset(jax.random.key(0), params)[0]) is not None
+    gym_env = to_gymnasium(wrapped, params, render_mode="rgb_array", render_size=(64, 48))
+    gym_env.reset(seed=0)
+    frame = gym_env.render()
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    silent = to_gymnasium(_Counting(env, declared=False), params, render_mode="rgb_array")
+    silent.reset(seed=0)
+    with pytest.raises(ValueError, match="inner_state"):
+        silent.render()

@@ -85,6 +85,11 @@ class Environment:
     def unwrapped(self) -> Environment:
         return self
 
+    def unwrapped_state(self, state: Any) -> Any:
+        """The state of ``self.unwrapped`` inside ``state`` (this environment's own state;
+        wrappers reach through theirs)."""
+        return state
+
     def reset(self, key: PRNGKey, params: Any) -> tuple[Any, TimeStep]:
         """Start an episode. Returns ``(state, timestep)`` with reward 0 and no flags set."""
         return self.reset_env(key, params)

@@ -64,6 +64,15 @@ class Wrapper(Environment):
     def unwrapped(self) -> Environment:
         return self.env.unwrapped
 
+    def inner_state(self, state: Any) -> Any:
+        """The wrapped environment's state inside this wrapper's ``state``: the state
+        itself by default (a wrapper that keeps no state of its own, as ``AutoReset``);
+        a wrapper whose state holds the inner one says where (``TimeLimit``: ``.inner``)."""
+        return state
+
+    def unwrapped_state(self, state: Any) -> Any:
+        return self.env.unwrapped_state(self.inner_state(state))
+
     def model(self, params: Any) -> TabularModel:
         return self.env.model(params)
 
@@ -104,6 +113,9 @@ class TimeLimit(Wrapper):
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[TimeLimitState, TimeStep]:
         inner, ts = self.env.reset(key, params)
         return TimeLimitState(inner, jnp.zeros((), jnp.int32)), ts
+
+    def inner_state(self, state: Any) -> Any:
+        return state.inner
 
     def step_env(  # type: ignore[override]
         self, key: PRNGKey, state: TimeLimitState, action: Array, params: Any,
@@ -195,6 +207,9 @@ class EpisodeStats(Wrapper):
         zero_i = jnp.zeros((), jnp.int32)
         info = dict(ts.info, episode=EpisodeInfo(jnp.asarray(False), zero_f, zero_i))
         return EpisodeStatsState(inner, zero_f, zero_i), ts._replace(info=info)
+
+    def inner_state(self, state: Any) -> Any:
+        return state.inner
 
     def step_env(  # type: ignore[override]
         self, key: PRNGKey, state: EpisodeStatsState, action: Array, params: Any,
