@@ -593,13 +593,8 @@ def _train_epilog(argv: Sequence[str]) -> str:
         return f"(settings unavailable: {exc})"
 
 
-def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
-    from pgjax import __version__
-    from pgjax.render import RENDERERS
-
-    parser = argparse.ArgumentParser(prog="pgjax", description=__doc__.split("\n")[0])
-    parser.add_argument("--version", action="version", version=f"pgjax {__version__}")
-    sub = parser.add_subparsers(dest="command")
+def _add_train_parser(sub: Any, argv: Sequence[str]) -> argparse.ArgumentParser:
+    """``pgjax train``'s flags (its help lists the named algorithm's settings)."""
     wants_help = "train" in argv and ("-h" in argv or "--help" in argv)
     train = sub.add_parser(
         "train", help="train an algorithm on an environment",
@@ -668,13 +663,13 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                        help="do not use JAX's persistent compilation cache (default: on, in "
                             "$PGJAX_CACHE_DIR or the user cache folder)")
     train.set_defaults(fn=cmd_train)
-    envs = sub.add_parser("envs", help="list environments")
-    envs.set_defaults(fn=cmd_envs)
-    algos = sub.add_parser("algos", help="list algorithms, or one algorithm's settings")
-    algos.add_argument("name", nargs="?", default=None, help="an algorithm: list its settings")
-    algos.add_argument("--env", default=None,
-                       help="show the defaults that depend on this environment")
-    algos.set_defaults(fn=cmd_algos)
+    return train
+
+
+def _add_render_parser(sub: Any) -> argparse.ArgumentParser:
+    """``pgjax render``'s flags."""
+    from pgjax.render import RENDERERS
+
     render = sub.add_parser("render", help="write one episode of a random policy as a GIF")
     render.add_argument("--env", default=DEFAULT_ENV, help=f"environment (default {DEFAULT_ENV})")
     render.add_argument("--env-set", action="extend", nargs="+", metavar="KEY=VALUE",
@@ -692,7 +687,11 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                         help="how brax is drawn: MuJoCo's OpenGL renderer, pgjax's projection "
                              "of the geoms, or the first that works (default auto)")
     render.set_defaults(fn=cmd_render)
-    add_plot_parser(sub)
+    return render
+
+
+def _add_eval_parser(sub: Any) -> argparse.ArgumentParser:
+    """``pgjax eval``'s flags."""
     evaluate = sub.add_parser("eval", help="evaluate a run's saved policy")
     evaluate.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (or a policy folder)")
     evaluate.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
@@ -712,6 +711,27 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     evaluate.add_argument("--render", default=None, metavar="OUT.gif",
                           help="also write one episode as a GIF")
     evaluate.set_defaults(fn=cmd_eval)
+    return evaluate
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The ``pgjax`` command's parser: train, envs, algos, render, plot and eval."""
+    from pgjax import __version__
+
+    parser = argparse.ArgumentParser(prog="pgjax", description=__doc__.split("\n")[0])
+    parser.add_argument("--version", action="version", version=f"pgjax {__version__}")
+    sub = parser.add_subparsers(dest="command")
+    train = _add_train_parser(sub, argv)
+    envs = sub.add_parser("envs", help="list environments")
+    envs.set_defaults(fn=cmd_envs)
+    algos = sub.add_parser("algos", help="list algorithms, or one algorithm's settings")
+    algos.add_argument("name", nargs="?", default=None, help="an algorithm: list its settings")
+    algos.add_argument("--env", default=None,
+                       help="show the defaults that depend on this environment")
+    algos.set_defaults(fn=cmd_algos)
+    render = _add_render_parser(sub)
+    add_plot_parser(sub)
+    evaluate = _add_eval_parser(sub)
     for command in (train, envs, algos, render, evaluate):
         command.add_argument("--import", action="append", dest="imports", metavar="MODULE",
                              help="import a module that registers environments or algorithms")

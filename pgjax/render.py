@@ -192,6 +192,25 @@ def _write_gif(path: Path, frames: Sequence[Any], frame_ms: int) -> None:
                        duration=frame_ms, loop=0)
 
 
+def _checked_gif(path: str | os.PathLike[str], overwrite: bool) -> Path:
+    """``path`` as the GIF to write: ending in .gif, in a folder that exists, free (or
+    ``overwrite``)."""
+    out = Path(path)
+    if out.suffix.lower() != ".gif":
+        raise ValueError(f"path={str(path)!r} is not allowed: the file must end in .gif")
+    if not out.parent.is_dir():
+        raise ValueError(f"path={str(path)!r}: the folder {str(out.parent)!r} does not exist")
+    _check_free(out, overwrite)
+    return out
+
+
+def _captioned(name: str, frames: Sequence[np.ndarray], returns: np.ndarray) -> list[Any]:
+    """Each frame ``t`` captioned with the environment, the step and the return so far."""
+    num_steps = len(returns) - 1
+    return [_caption(frame, f"{name}  step {t}/{num_steps}  return {ret:.2f}")
+            for t, (frame, ret) in enumerate(zip(frames, returns, strict=True))]
+
+
 def render_episode(
     env: str | Environment | None,
     params: Any = None,
@@ -252,12 +271,7 @@ def render_episode(
             another environment; during the episode, for an action of another shape
             than the action space's or outside it.
     """
-    out = Path(path)
-    if out.suffix.lower() != ".gif":
-        raise ValueError(f"path={str(path)!r} is not allowed: the file must end in .gif")
-    if not out.parent.is_dir():
-        raise ValueError(f"path={str(path)!r}: the folder {str(out.parent)!r} does not exist")
-    _check_free(out, overwrite)
+    out = _checked_gif(path, overwrite)
     limit = None if max_steps is None else check_count("max_steps", max_steps)
     frame_ms = check_count("frame_ms", frame_ms)
     width, height = check_count("width", width), check_count("height", height)
@@ -278,11 +292,9 @@ def render_episode(
 
     episode = _run_episode(jax.random.key(int(seed)), base, env_params, act, steps)
     html = _brax_html(base, episode.states) if isinstance(base, BraxEnv) else None
-    frames = drawer.frames(episode.states)
     returns = np.concatenate([[0.0], np.cumsum(episode.rewards)])
     num_steps = len(episode.rewards)
-    images = [_caption(frame, f"{env_obj.name}  step {t}/{num_steps}  return {ret:.2f}")
-              for t, (frame, ret) in enumerate(zip(frames, returns, strict=True))]
+    images = _captioned(env_obj.name, drawer.frames(episode.states), returns)
     _write_gif(out, images, frame_ms)
     if html_out is not None and html is not None:
         with atomic_open(html_out) as f:

@@ -115,39 +115,11 @@ def _raise(env: Environment, problems: list[str]) -> NoReturn:
     raise EnvCheckError(f"{env!r} breaks the environment contract:\n  - {listing}")
 
 
-def check_env(
-    env: Environment, params: Any, num_steps: int = 200, num_envs: int = 4, seed: int = 0
-) -> None:
-    """Check that ``env`` keeps the pgjax environment contract.
-
-    Checks: ``reset`` and ``step`` return ``(state, TimeStep)`` with the same structure,
-    shapes and dtypes (so a jitted step can be fed its own output), ``terminated`` and
-    ``truncated`` bool scalars, ``reward`` a float32 scalar and ``info`` a dict; they run
-    under ``jit`` and ``vmap``; a vmapped step equals the single steps; observations lie in
-    the observation space and random actions in the action space; rewards and observations
-    are finite; ``terminated`` and ``truncated`` are never both true; ``final_obs`` equals
-    ``obs`` except where an automatic reset fired; the same key gives the same result; the
-    state holds no PRNG key; a second call of the jitted step does not re-trace. Floats
-    computed twice (``final_obs`` and ``obs``, vmapped and single steps) are compared within
-    a relative tolerance of ``RTOL`` and an absolute one of ``ATOL``, since XLA may round
-    two evaluations of one expression differently in the last bit.
-
-    Args:
-        env: the environment (with its wrappers).
-        params: its params.
-        num_steps: random steps to take (with automatic reset).
-        num_envs: batch size of the vmap checks.
-        seed: PRNG seed.
-
-    Raises:
-        EnvCheckError: listing every violation found.
-    """
+def _abstract_problems(env: Environment, params: Any, key: jax.Array) -> list[str]:
+    """Types first, abstractly (no computation): a wrong dtype or structure would otherwise
+    pass the value checks and fail later in training with a scan-carry error."""
     problems: list[str] = []
-    obs_space, act_space = env.observation_space, env.action_space
-    key = jax.random.key(seed)
-
-    # Types first, abstractly (no computation): a wrong dtype or structure would otherwise
-    # pass the value checks below and fail later in training with a scan-carry error.
+    act_space = env.action_space
     try:
         reset_out = jax.eval_shape(lambda k: env.reset(k, params), key)
     except Exception as exc:
@@ -167,6 +139,15 @@ def check_env(
     problems += _compare("state", reset_out[0], step_out[0])
     problems += _compare("TimeStep", reset_out[1], step_out[1])
 
+    return problems
+
+
+def _walk_problems(env: Environment, params: Any, key: jax.Array, num_steps: int
+                   ) -> list[str]:
+    """A random walk of ``num_steps`` jitted steps with automatic resets: spaces, finite
+    values, flags, ``final_obs``, determinism, no key in the state, one trace."""
+    problems: list[str] = []
+    obs_space, act_space = env.observation_space, env.action_space
     traces = {"step": 0}
     auto = AutoReset(env)
 
@@ -221,6 +202,14 @@ def check_env(
     if traces["step"] > 1:
         problems.append(f"the jitted step was traced {traces['step']} times, expected once")
 
+    return problems
+
+
+def _vmap_problems(env: Environment, params: Any, key: jax.Array, num_steps: int,
+                   num_envs: int) -> list[str]:
+    """A vmapped reset and step of ``num_envs`` environments equal the single ones."""
+    problems: list[str] = []
+    act_space = env.action_space
     keys = jax.random.split(jax.random.fold_in(key, num_steps + 1), num_envs)
     try:
         states, tss = jax.jit(jax.vmap(lambda k: env.reset(k, params)))(keys)
@@ -238,5 +227,39 @@ def check_env(
                 break
     except Exception as exc:  # a failure to vmap is itself a contract violation
         problems.append(f"vmap over reset/step failed: {type(exc).__name__}: {exc}")
+    return problems
+
+
+def check_env(
+    env: Environment, params: Any, num_steps: int = 200, num_envs: int = 4, seed: int = 0
+) -> None:
+    """Check that ``env`` keeps the pgjax environment contract.
+
+    Checks: ``reset`` and ``step`` return ``(state, TimeStep)`` with the same structure,
+    shapes and dtypes (so a jitted step can be fed its own output), ``terminated`` and
+    ``truncated`` bool scalars, ``reward`` a float32 scalar and ``info`` a dict; they run
+    under ``jit`` and ``vmap``; a vmapped step equals the single steps; observations lie in
+    the observation space and random actions in the action space; rewards and observations
+    are finite; ``terminated`` and ``truncated`` are never both true; ``final_obs`` equals
+    ``obs`` except where an automatic reset fired; the same key gives the same result; the
+    state holds no PRNG key; a second call of the jitted step does not re-trace. Floats
+    computed twice (``final_obs`` and ``obs``, vmapped and single steps) are compared within
+    a relative tolerance of ``RTOL`` and an absolute one of ``ATOL``, since XLA may round
+    two evaluations of one expression differently in the last bit.
+
+    Args:
+        env: the environment (with its wrappers).
+        params: its params.
+        num_steps: random steps to take (with automatic reset).
+        num_envs: batch size of the vmap checks.
+        seed: PRNG seed.
+
+    Raises:
+        EnvCheckError: listing every violation found.
+    """
+    key = jax.random.key(seed)
+    problems = _abstract_problems(env, params, key)
+    problems += _walk_problems(env, params, key, num_steps)
+    problems += _vmap_problems(env, params, key, num_steps, num_envs)
     if problems:
         _raise(env, problems)

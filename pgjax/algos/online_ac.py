@@ -77,6 +77,24 @@ class OnlineACState(NamedTuple):
     discount: Array
 
 
+def decay_trace(z: Array, g: Array, gamma: Array | float, lam: Array | float, scale: Array
+                ) -> Array:
+    """An accumulating eligibility trace ``[B, ...]``: ``gamma lambda z + scale g`` (one
+    ``scale[B]`` per environment: ``gamma^t`` for the policy's, S&B 13.5)."""
+    shape = (-1,) + (1,) * (g.ndim - 1)
+    return (gamma * lam) * z + scale.reshape(shape) * g
+
+
+def trace_direction(z: Array, delta: Array) -> Array:
+    """Minus the mean over environments of ``delta z``: a descent direction for optax."""
+    return -jnp.mean(delta.reshape((-1,) + (1,) * (z.ndim - 1)) * z, axis=0)
+
+
+def restart_trace(z: Array, done: Array) -> Array:
+    """The trace ``[B, ...]`` zeroed where an episode ended."""
+    return jnp.where(done.reshape((-1,) + (1,) * (z.ndim - 1)), 0.0, z)
+
+
 def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig, shape: RunShape
                              ) -> Learner:
     """Build the online one-step actor-critic (stream rollouts with ``num_steps=1``).
@@ -132,34 +150,24 @@ def make_online_actor_critic(spec: EnvSpec, config: OnlineACConfig, shape: RunSh
             state.policy_params, step.obs, step.action)
         factor = state.discount if cfg.discount_weights else jnp.ones_like(state.discount)
 
-        def decay(z: Array, g: Array, lam: Array | float, scale: Array) -> Array:
-            shape = (-1,) + (1,) * (g.ndim - 1)
-            return (gamma * lam) * z + scale.reshape(shape) * g
-
         ones = jnp.ones_like(delta)
-        z_v = jax.tree.map(lambda z, g: decay(z, g, hparams.lambda_value, ones),
+        z_v = jax.tree.map(lambda z, g: decay_trace(z, g, gamma, hparams.lambda_value, ones),
                            state.value_trace, grad_v)
-        z_pi = jax.tree.map(lambda z, g: decay(z, g, hparams.lambda_policy, factor),
-                            state.policy_trace, grad_logp)
-
-        def ascent(z: Array) -> Array:  # minus the mean of delta z: a descent direction
-            return -jnp.mean(delta.reshape((-1,) + (1,) * (z.ndim - 1)) * z, axis=0)
-
+        z_pi = jax.tree.map(
+            lambda z, g: decay_trace(z, g, gamma, hparams.lambda_policy, factor),
+            state.policy_trace, grad_logp)
         tx_pi, tx_v = txs(hparams)
-        g_v = jax.tree.map(ascent, z_v)
-        g_pi = jax.tree.map(ascent, z_pi)
+        g_v = jax.tree.map(lambda z: trace_direction(z, delta), z_v)
+        g_pi = jax.tree.map(lambda z: trace_direction(z, delta), z_pi)
         upd_v, v_opt = tx_v.update(g_v, state.value_opt_state, state.value_params)
         upd_pi, p_opt = tx_pi.update(g_pi, state.policy_opt_state, state.policy_params)
         done = step.terminated | step.truncated
-
-        def restart(z: Array) -> Array:
-            return jnp.where(done.reshape((-1,) + (1,) * (z.ndim - 1)), 0.0, z)
-
         new = OnlineACState(
             optax.apply_updates(state.policy_params, upd_pi),
             optax.apply_updates(state.value_params, upd_v),
             p_opt, v_opt,
-            jax.tree.map(restart, z_pi), jax.tree.map(restart, z_v),
+            jax.tree.map(lambda z: restart_trace(z, done), z_pi),
+            jax.tree.map(lambda z: restart_trace(z, done), z_v),
             jnp.where(done, 1.0, state.discount * gamma),
         )
         metrics = {"td_error": jnp.mean(delta), "value_loss": 0.5 * jnp.mean(delta**2),

@@ -11,6 +11,7 @@ exporting), reward scaling by the running std of the discounted return, and clip
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -201,6 +202,169 @@ def _obs_stats(state: ActorCriticState) -> RunningStats:
     return state.obs_stats
 
 
+class ActorCriticNets(NamedTuple):
+    """The networks of an actor-critic learner: policy and value (both heads of one
+    torso with ``shared_network``), and the map of its actions to the environment's."""
+
+    policy: Network
+    value: Network
+    shared: Network | None
+    env_action: Any
+
+    def policy_params(self, params: Any) -> Any:
+        return params["shared"] if self.shared is not None else params["policy"]
+
+    def value_params(self, params: Any) -> Any:
+        return params["shared"] if self.shared is not None else params["value"]
+
+    def policy_and_value(self, params: Any, obs: Array) -> tuple[Any, Array]:
+        """Both heads; with a shared torso one pass gives both (the loss needs both)."""
+        if self.shared is not None:
+            return self.shared.apply(params["shared"], obs)  # type: ignore[no-any-return]
+        return self.policy.apply(params["policy"], obs), self.value.apply(params["value"], obs)
+
+
+def actor_critic_nets(cfg: ActorCriticConfig, spec: EnvSpec) -> ActorCriticNets:
+    """The networks ``cfg`` describes for ``spec``'s spaces."""
+    if cfg.shared_network:
+        env_action = learner_env_action(cfg, spec)  # raises for squash on an unbounded Box
+        shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
+                                          cfg.hidden_sizes, cfg.activation, cfg.kernel_init,
+                                          cfg.gaussian_head())
+        return ActorCriticNets(Network(shared.init, lambda p, o: shared.apply(p, o)[0]),
+                               Network(shared.init, lambda p, o: shared.apply(p, o)[1]),
+                               shared, env_action)
+    policy = policy_network(cfg, spec)
+    value = value_network(cfg, spec)
+    return ActorCriticNets(policy, value, None, learner_env_action(cfg, spec))
+
+
+def _optimizer(cfg: ActorCriticConfig, h: ActorCriticHParams, lr_scale: Array
+               ) -> optax.GradientTransformation:
+    return make_optimizer(cfg.optimizer, h.learning_rate * lr_scale, h.max_grad_norm)
+
+
+def _prepare(cfg: ActorCriticConfig, state: ActorCriticState, obs: Array) -> Array:
+    """The observations the networks see (normalised when ``normalize_observations``)."""
+    if not cfg.normalize_observations:
+        return obs
+    return normalize(state.obs_stats, obs, cfg.obs_clip)
+
+
+def scaled_rewards(state: ActorCriticState, batch: Transition, gamma: float | Array,
+                   reward_clip: float) -> tuple[Array, RunningStats, Array]:
+    """Rewards ``[T, B]`` divided by the running std of the discounted return (which
+    continues across rollouts, restarting where an episode ends), clipped; the updated
+    statistics and the returns carried to the next rollout."""
+
+    def body(acc: Array, xs: tuple[Array, Array]) -> tuple[Array, Array]:
+        r, done = xs
+        acc = acc * gamma + r
+        return jnp.where(done, 0.0, acc), acc
+
+    done = batch.terminated | batch.truncated
+    last, returns = jax.lax.scan(body, state.discounted_return, (batch.reward, done))
+    stats = update_stats(state.return_stats, returns.reshape(-1))
+    scaled = jnp.clip(batch.reward / jnp.sqrt(stats.var + 1e-8), -reward_clip, reward_clip)
+    return scaled, stats, last
+
+
+def _init(cfg: ActorCriticConfig, nets: ActorCriticNets, spec: EnvSpec, num_envs: int,
+          key: PRNGKey, hparams: ActorCriticHParams) -> ActorCriticState:
+    dummy = spec.observation_space.dummy()
+    k_pi, k_v = jax.random.split(key)
+    if nets.shared is not None:
+        params = {"shared": nets.policy.init(k_pi, dummy)}
+    else:
+        params = {"policy": nets.policy.init(k_pi, dummy),
+                  "value": nets.value.init(k_v, dummy)}
+    return ActorCriticState(
+        params=params,
+        opt_state=_optimizer(cfg, hparams, jnp.ones(())).init(ravel_pytree(params)[0]),
+        obs_stats=init_stats(tuple(spec.observation_space.shape)),
+        return_stats=init_stats(()),
+        discounted_return=jnp.zeros((num_envs,)),
+        kl_coef=jnp.asarray(hparams.kl_coef, jnp.float32),
+        num_updates=jnp.zeros((), jnp.int32),
+    )
+
+
+def _flat_batch(obs: Array, batch: Transition, adv: Array, targets: Array, values: Array
+                ) -> dict[str, Array]:
+    """The ``[T, B]`` batch as ``[T * B]`` rows for the minibatch epochs."""
+    n = adv.size
+    return {
+        "obs": obs.reshape((n,) + obs.shape[2:]),
+        "action": batch.action.reshape((n,) + batch.action.shape[2:]),
+        "log_prob": batch.log_prob.reshape(n),
+        "adv": adv.reshape(n),
+        "target": targets.reshape(n),
+        "value": values.reshape(n),
+    }
+
+
+def adapted_kl_coef(kl: Array, kl_coef: Array, kl_target: float | Array) -> Array:
+    """The adaptive KL penalty's coefficient: doubled above 1.5 x the target, halved below
+    the target / 1.5 (Schulman et al. 2017)."""
+    return jnp.where(kl > 1.5 * kl_target, kl_coef * 2.0,
+                     jnp.where(kl < kl_target / 1.5, kl_coef / 2.0, kl_coef))
+
+
+def _update(cfg: ActorCriticConfig, nets: ActorCriticNets, num_iterations: int,
+            state: ActorCriticState, batch: Transition, key: PRNGKey,
+            hparams: ActorCriticHParams) -> tuple[ActorCriticState, Metrics]:
+    obs = _prepare(cfg, state, batch.obs)
+    final_obs = _prepare(cfg, state, batch.final_obs)
+    batch = batch._replace(reward=batch.reward * hparams.reward_scale)
+    rewards, return_stats, disc_ret = batch.reward, state.return_stats, state.discounted_return
+    if cfg.scale_rewards:
+        rewards, return_stats, disc_ret = scaled_rewards(state, batch, hparams.gamma,
+                                                         cfg.reward_clip)
+    values = nets.value.apply(nets.value_params(state.params), obs)
+    next_values = nets.value.apply(nets.value_params(state.params), final_obs)
+    terminated = batch.terminated
+    if not cfg.bootstrap_truncated:
+        terminated = terminated | batch.truncated
+    adv, targets = batch_advantages_and_targets(
+        rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
+        hparams.gae_lambda, cfg.advantage, cfg.n_step)
+    n = adv.size
+    flat = _flat_batch(obs, batch, adv, targets, values)
+    if cfg.squash:  # one draw per update, fixed across its epochs
+        key, k_noise = jax.random.split(key)
+        flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
+    frac = jnp.ones(())
+    if cfg.anneal_lr:
+        frac = linear_decay(state.num_updates, num_iterations)
+    kl_coef = state.kl_coef
+    flat_params, unravel = ravel_pytree(state.params)
+
+    def loss_fn(theta: Array, mb: dict[str, Array]) -> tuple[Array, Metrics]:
+        return actor_critic_loss(unravel(theta), mb, hparams, nets.policy_and_value,
+                                 cfg.objective, cfg.normalize_advantages, cfg.clip_value,
+                                 kl_coef)
+
+    stop = None
+    if cfg.target_kl is not None:
+        limit = 1.5 * cfg.target_kl
+        stop = lambda info: info["approx_kl"] > limit  # noqa: E731
+    flat_params, opt_state, metrics = sgd_epochs(
+        loss_fn, flat_params, state.opt_state, _optimizer(cfg, hparams, frac), flat, key,
+        cfg.num_epochs, cfg.num_minibatches, stop)
+    metrics.pop("loss")
+    metrics["explained_variance"] = explained_variance(values.reshape(n), targets.reshape(n))
+    metrics["learning_rate"] = hparams.learning_rate * frac
+    if cfg.objective == "kl_penalty":
+        kl_coef = adapted_kl_coef(metrics["approx_kl"], kl_coef, hparams.kl_target)
+        metrics["kl_coef"] = kl_coef
+    obs_stats = state.obs_stats
+    if cfg.normalize_observations:
+        obs_stats = update_stats(obs_stats, batch.obs.reshape((n,) + batch.obs.shape[2:]))
+    new = ActorCriticState(unravel(flat_params), opt_state, obs_stats, return_stats,
+                           disc_ret, kl_coef, state.num_updates + 1)
+    return new, metrics
+
+
 def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) -> Learner:
     """Build PPO or A2C for an environment spec and a run shape (streaming rollouts).
 
@@ -219,146 +383,21 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
     """
     cfg = config
     check_minibatches(cfg.num_minibatches, shape, "num_minibatches")
-    num_envs = int(shape.num_envs)
-    dummy = spec.observation_space.dummy()
-    if cfg.shared_network:
-        env_action = learner_env_action(cfg, spec)  # raises for squash on an unbounded Box
-        shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
-                                          cfg.hidden_sizes, cfg.activation, cfg.kernel_init,
-                                          cfg.gaussian_head())
-        policy = Network(shared.init, lambda p, o: shared.apply(p, o)[0])
-        value = Network(shared.init, lambda p, o: shared.apply(p, o)[1])
-    else:
-        policy = policy_network(cfg, spec)
-        value = value_network(cfg, spec)
-        env_action = learner_env_action(cfg, spec)
-    obs_shape = tuple(spec.observation_space.shape)
-
-    def pi_params(params: Any) -> Any:
-        return params["shared"] if cfg.shared_network else params["policy"]
-
-    def v_params(params: Any) -> Any:
-        return params["shared"] if cfg.shared_network else params["value"]
-
-    def policy_and_value(params: Any, obs: Array) -> tuple[Any, Array]:
-        # With a shared torso one pass gives both heads; the loss needs both.
-        if cfg.shared_network:
-            return shared.apply(params["shared"], obs)  # type: ignore[no-any-return]
-        return policy.apply(params["policy"], obs), value.apply(params["value"], obs)
-
-    def tx(h: ActorCriticHParams, lr_scale: Array) -> optax.GradientTransformation:
-        return make_optimizer(cfg.optimizer, h.learning_rate * lr_scale, h.max_grad_norm)
-
-    def prepare(state: ActorCriticState, obs: Array) -> Array:
-        if not cfg.normalize_observations:
-            return obs
-        return normalize(state.obs_stats, obs, cfg.obs_clip)
-
-    def init(key: PRNGKey, hparams: ActorCriticHParams) -> ActorCriticState:
-        k_pi, k_v = jax.random.split(key)
-        if cfg.shared_network:
-            params = {"shared": policy.init(k_pi, dummy)}
-        else:
-            params = {"policy": policy.init(k_pi, dummy), "value": value.init(k_v, dummy)}
-        return ActorCriticState(
-            params=params,
-            opt_state=tx(hparams, jnp.ones(())).init(ravel_pytree(params)[0]),
-            obs_stats=init_stats(obs_shape),
-            return_stats=init_stats(()),
-            discounted_return=jnp.zeros((num_envs,)),
-            kl_coef=jnp.asarray(hparams.kl_coef, jnp.float32),
-            num_updates=jnp.zeros((), jnp.int32),
-        )
+    nets = actor_critic_nets(cfg, spec)
 
     def distribution(state: ActorCriticState, obs: Any) -> Any:
-        return policy.apply(pi_params(state.params), prepare(state, obs))
+        return nets.policy.apply(nets.policy_params(state.params), _prepare(cfg, state, obs))
 
     def value_fn(state: ActorCriticState, obs: Any) -> Array:
-        return value.apply(v_params(state.params), prepare(state, obs))
+        return nets.value.apply(nets.value_params(state.params), _prepare(cfg, state, obs))
 
     def act(key: PRNGKey, state: ActorCriticState, obs: Any, deterministic: bool = False
             ) -> tuple[Array, Array]:
         return sample_action(distribution(state, obs), key, deterministic)
 
-    def scale_rewards(state: ActorCriticState, batch: Transition, gamma: float | Array
-                      ) -> tuple[Array, RunningStats, Array]:
-        def body(acc: Array, xs: tuple[Array, Array]) -> tuple[Array, Array]:
-            r, done = xs
-            acc = acc * gamma + r
-            return jnp.where(done, 0.0, acc), acc
-
-        done = batch.terminated | batch.truncated
-        last, returns = jax.lax.scan(body, state.discounted_return, (batch.reward, done))
-        stats = update_stats(state.return_stats, returns.reshape(-1))
-        scaled = jnp.clip(batch.reward / jnp.sqrt(stats.var + 1e-8), -cfg.reward_clip,
-                          cfg.reward_clip)
-        return scaled, stats, last
-
-    def update(state: ActorCriticState, batch: Transition, key: PRNGKey,
-               hparams: ActorCriticHParams) -> tuple[ActorCriticState, Metrics]:
-        num_steps, num_envs_b = batch.reward.shape
-        obs = prepare(state, batch.obs)
-        final_obs = prepare(state, batch.final_obs)
-        batch = batch._replace(reward=batch.reward * hparams.reward_scale)
-        rewards, return_stats, disc_ret = batch.reward, state.return_stats, state.discounted_return
-        if cfg.scale_rewards:
-            rewards, return_stats, disc_ret = scale_rewards(state, batch, hparams.gamma)
-        values = value.apply(v_params(state.params), obs)
-        next_values = value.apply(v_params(state.params), final_obs)
-        terminated = batch.terminated
-        if not cfg.bootstrap_truncated:
-            terminated = terminated | batch.truncated
-        adv, targets = batch_advantages_and_targets(
-            rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
-            hparams.gae_lambda, cfg.advantage, cfg.n_step)
-        n = num_steps * num_envs_b
-        flat = {
-            "obs": obs.reshape((n,) + obs.shape[2:]),
-            "action": batch.action.reshape((n,) + batch.action.shape[2:]),
-            "log_prob": batch.log_prob.reshape(n),
-            "adv": adv.reshape(n),
-            "target": targets.reshape(n),
-            "value": values.reshape(n),
-        }
-        if cfg.squash:  # one draw per update, fixed across its epochs
-            key, k_noise = jax.random.split(key)
-            flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
-        frac = jnp.ones(())
-        if cfg.anneal_lr:
-            frac = linear_decay(state.num_updates, int(shape.num_iterations))
-        kl_coef = state.kl_coef
-        flat_params, unravel = ravel_pytree(state.params)
-
-        def loss_fn(theta: Array, mb: dict[str, Array]) -> tuple[Array, Metrics]:
-            return actor_critic_loss(unravel(theta), mb, hparams, policy_and_value,
-                                     cfg.objective, cfg.normalize_advantages, cfg.clip_value,
-                                     kl_coef)
-
-        stop = None
-        if cfg.target_kl is not None:
-            limit = 1.5 * cfg.target_kl
-            stop = lambda info: info["approx_kl"] > limit  # noqa: E731
-        flat_params, opt_state, metrics = sgd_epochs(
-            loss_fn, flat_params, state.opt_state, tx(hparams, frac), flat, key,
-            cfg.num_epochs, cfg.num_minibatches, stop)
-        params = unravel(flat_params)
-        metrics.pop("loss")
-        metrics["explained_variance"] = explained_variance(values.reshape(n), targets.reshape(n))
-        metrics["learning_rate"] = hparams.learning_rate * frac
-        if cfg.objective == "kl_penalty":
-            kl = metrics["approx_kl"]
-            kl_coef = jnp.where(kl > 1.5 * hparams.kl_target, kl_coef * 2.0,
-                                jnp.where(kl < hparams.kl_target / 1.5, kl_coef / 2.0, kl_coef))
-            metrics["kl_coef"] = kl_coef
-        obs_stats = state.obs_stats
-        if cfg.normalize_observations:
-            raw = batch.obs.reshape((n,) + batch.obs.shape[2:])
-            obs_stats = update_stats(obs_stats, raw)
-        new = ActorCriticState(params, opt_state, obs_stats, return_stats, disc_ret, kl_coef,
-                               state.num_updates + 1)
-        return new, metrics
-
-    return Learner(init=init, act=act, update=update, rollout_mode="stream",
-                   distribution=distribution, value=value_fn, spec=spec,
-                   env_action=env_action,
+    return Learner(init=functools.partial(_init, cfg, nets, spec, int(shape.num_envs)),
+                   act=act,
+                   update=functools.partial(_update, cfg, nets, int(shape.num_iterations)),
+                   rollout_mode="stream", distribution=distribution, value=value_fn,
+                   spec=spec, env_action=nets.env_action,
                    observation_stats=_obs_stats if cfg.normalize_observations else None)

@@ -20,6 +20,7 @@ The Monte-Carlo gradient estimator on its own is ``pgjax.estimators.estimate_gra
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -192,6 +193,135 @@ class ReinforceState(NamedTuple):
     baseline: Any
 
 
+class _Parts(NamedTuple):
+    """What REINFORCE's pieces share: the settings, the policy, the baseline."""
+
+    cfg: ReinforceConfig
+    policy: Network
+    baseline: Any
+    learned: bool
+    dummy_obs: Any
+
+
+def _policy_tx(m: _Parts, h: ReinforceHParams) -> optax.GradientTransformation:
+    return make_optimizer(m.cfg.optimizer, h.learning_rate, h.max_grad_norm)
+
+def _init(m: _Parts, key: PRNGKey, hparams: ReinforceHParams) -> ReinforceState:
+    k_pi, k_b = jax.random.split(key)
+    pp = m.policy.init(k_pi, m.dummy_obs)
+    return ReinforceState(pp, _policy_tx(m, hparams).init(pp), m.baseline.init(k_b, hparams))
+
+def _act(m: _Parts, key: PRNGKey, state: ReinforceState, obs: Any,
+         deterministic: bool = False) -> tuple[Array, Array]:
+    return sample_action(m.policy.apply(state.policy_params, obs), key, deterministic)
+
+def _weights(m: _Parts, state: ReinforceState, batch: Transition,
+             hparams: ReinforceHParams) -> tuple[Array, Array]:
+    """Step weights and gamma^t factors; truncated steps bootstrap from the baseline."""
+    fv = None
+    if m.learned and m.cfg.bootstrap_truncated:
+        fv = jax.lax.stop_gradient(m.baseline.value(state.baseline, batch.final_obs))
+    return step_weights(batch, hparams.gamma, m.cfg.estimator, fv, m.cfg.discount_weights)
+
+def _policy_step(m: _Parts, pp: Any, opt: Any, obs: Any, action: Array, adv: Array, valid: Array,
+                num_episodes: int, entropy_denominator: Array, hparams: ReinforceHParams
+                ) -> tuple[Any, Any, Array]:
+    """One optimiser step on ``-(1/N) sum valid A log pi - c H``; where no step is
+    valid the parameters and optimiser state are kept. Returns ``[grad norm,
+    policy loss, entropy]``."""
+
+    def loss_fn(p: Any) -> tuple[Array, tuple[Array, Array]]:
+        dist = m.policy.apply(p, obs)
+        pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0)) / num_episodes
+        ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0)) / entropy_denominator
+        return pg - hparams.entropy_coef * ent, (pg, ent)
+
+    grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(pp)
+    upd, new_opt = _policy_tx(m, hparams).update(grads, opt, pp)
+    new_pp = optax.apply_updates(pp, upd)
+    pp, opt = jax.tree.map(lambda a, b: jnp.where(jnp.any(valid), a, b),
+                           (new_pp, new_opt), (pp, opt))
+    return pp, opt, jnp.stack([global_norm(grads), pg, ent])
+
+def _batch_update(m: _Parts, state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+                 ) -> tuple[ReinforceState, Metrics]:
+    num_episodes = batch.reward.shape[1]
+    w, disc = _weights(m, state, batch, hparams)
+    b, b_state, b_loss = baseline_step(m.baseline, state.baseline, batch.obs, w,
+                                       batch.valid, hparams, m.cfg.baseline_epochs)
+    adv = jax.lax.stop_gradient(disc * (w - b))
+    if m.cfg.normalize_advantages:
+        mu = masked_mean(adv, batch.valid)
+        sd = jnp.sqrt(masked_mean((adv - mu) ** 2, batch.valid))
+        adv = (adv - mu) / (sd + 1e-8)
+    num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
+    pp, p_opt, sums = _policy_step(m, state.policy_params, state.policy_opt_state, batch.obs,
+                                  batch.action, adv, batch.valid, num_episodes, num_valid,
+                                  hparams)
+    metrics = {"policy_loss": sums[1], "baseline_loss": b_loss, "entropy": sums[2],
+               "grad_norm": sums[0]}
+    return ReinforceState(pp, p_opt, b_state), metrics
+
+def _per_step_update(m: _Parts, state: ReinforceState, batch: Transition, hparams: ReinforceHParams
+                    ) -> tuple[ReinforceState, Metrics]:
+    num_episodes = batch.reward.shape[1]
+    w, disc = _weights(m, state, batch, hparams)
+
+    def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
+        # Per-step sums [grad norm, policy loss, entropy, baseline loss].
+        obs, action, w_t, disc_t, valid = xs
+        b, b_state, b_loss = baseline_step(m.baseline, s.baseline, obs, w_t, valid, hparams)
+        adv = jax.lax.stop_gradient(disc_t * (w_t - b))
+        pp, p_opt, sums = _policy_step(m, s.policy_params, s.policy_opt_state, obs, action,
+                                      adv, valid, num_episodes,
+                                      jnp.asarray(num_episodes, jnp.float32), hparams)
+        sums = jnp.concatenate([sums, (b_loss * jnp.any(valid))[None]])
+        return ReinforceState(pp, p_opt, b_state), sums
+
+    xs = (batch.obs, batch.action, w, disc, batch.valid)
+    num_steps = batch.reward.shape[0]
+
+    # Valid steps form a prefix in episode mode: stop at the first block that starts
+    # with padding only (masked steps inside a block leave the state unchanged).
+    block = block_length(num_steps)
+
+    def cond(c: tuple[Array, ReinforceState, Array]) -> Array:
+        i = c[0]
+        first = jnp.minimum(i * block, num_steps - 1)
+        return (i < num_steps // block) & jnp.any(batch.valid[first])
+
+    def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
+        i, s, acc = c
+        chunk = jax.tree.map(
+            lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
+        )
+        s, sums = jax.lax.scan(body, s, chunk)
+        acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()),
+                               acc[1:] + sums[:, 1:].sum(0)])
+        return i + 1, s, acc
+
+    # Metrics are summed inside the loop: evaluating the policy on the whole padded
+    # batch afterwards would cost more than the updates themselves.
+    _, new, acc = jax.lax.while_loop(
+        cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((4,), jnp.float32))
+    )
+    num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
+    num_updates = jnp.maximum(jnp.sum(jnp.any(batch.valid, axis=1)), 1).astype(jnp.float32)
+    metrics = {
+        "policy_loss": acc[1],
+        "baseline_loss": acc[3] / num_updates,
+        "entropy": acc[2] * num_episodes / num_valid,
+        "grad_norm": acc[0],
+    }
+    return new, metrics
+
+def _update(m: _Parts, state: ReinforceState, batch: Transition, key: PRNGKey,
+            hparams: ReinforceHParams) -> tuple[ReinforceState, Metrics]:
+    if m.cfg.per_step_updates:
+        return _per_step_update(m, state, batch, hparams)
+    return _batch_update(m, state, batch, hparams)
+
+
 def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> Learner:
     """Build the REINFORCE learner for an environment spec.
 
@@ -210,127 +340,10 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> L
     baseline = make_baseline(cfg.baseline, spec, cfg.baseline_net, sizes, cfg.activation,
                              cfg.baseline_optimizer, cfg.kernel_init)
     learned = cfg.baseline == "learned"
-    dummy_obs = spec.observation_space.dummy()
+    m = _Parts(cfg, policy, baseline, learned, spec.observation_space.dummy())
 
-    def policy_tx(h: ReinforceHParams) -> optax.GradientTransformation:
-        return make_optimizer(cfg.optimizer, h.learning_rate, h.max_grad_norm)
-
-    def init(key: PRNGKey, hparams: ReinforceHParams) -> ReinforceState:
-        k_pi, k_b = jax.random.split(key)
-        pp = policy.init(k_pi, dummy_obs)
-        return ReinforceState(pp, policy_tx(hparams).init(pp), baseline.init(k_b, hparams))
-
-    def act(key: PRNGKey, state: ReinforceState, obs: Any, deterministic: bool = False
-            ) -> tuple[Array, Array]:
-        return sample_action(policy.apply(state.policy_params, obs), key, deterministic)
-
-    def weights(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-                ) -> tuple[Array, Array]:
-        """Step weights and gamma^t factors; truncated steps bootstrap from the baseline."""
-        fv = None
-        if learned and cfg.bootstrap_truncated:
-            fv = jax.lax.stop_gradient(baseline.value(state.baseline, batch.final_obs))
-        return step_weights(batch, hparams.gamma, cfg.estimator, fv, cfg.discount_weights)
-
-    def policy_step(pp: Any, opt: Any, obs: Any, action: Array, adv: Array, valid: Array,
-                    num_episodes: int, entropy_denominator: Array, hparams: ReinforceHParams
-                    ) -> tuple[Any, Any, Array]:
-        """One optimiser step on ``-(1/N) sum valid A log pi - c H``; where no step is
-        valid the parameters and optimiser state are kept. Returns ``[grad norm,
-        policy loss, entropy]``."""
-
-        def loss_fn(p: Any) -> tuple[Array, tuple[Array, Array]]:
-            dist = policy.apply(p, obs)
-            pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0)) / num_episodes
-            ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0)) / entropy_denominator
-            return pg - hparams.entropy_coef * ent, (pg, ent)
-
-        grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(pp)
-        upd, new_opt = policy_tx(hparams).update(grads, opt, pp)
-        new_pp = optax.apply_updates(pp, upd)
-        pp, opt = jax.tree.map(lambda a, b: jnp.where(jnp.any(valid), a, b),
-                               (new_pp, new_opt), (pp, opt))
-        return pp, opt, jnp.stack([global_norm(grads), pg, ent])
-
-    def batch_update(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-                     ) -> tuple[ReinforceState, Metrics]:
-        num_episodes = batch.reward.shape[1]
-        w, disc = weights(state, batch, hparams)
-        b, b_state, b_loss = baseline_step(baseline, state.baseline, batch.obs, w,
-                                           batch.valid, hparams, cfg.baseline_epochs)
-        adv = jax.lax.stop_gradient(disc * (w - b))
-        if cfg.normalize_advantages:
-            mu = masked_mean(adv, batch.valid)
-            sd = jnp.sqrt(masked_mean((adv - mu) ** 2, batch.valid))
-            adv = (adv - mu) / (sd + 1e-8)
-        num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
-        pp, p_opt, sums = policy_step(state.policy_params, state.policy_opt_state, batch.obs,
-                                      batch.action, adv, batch.valid, num_episodes, num_valid,
-                                      hparams)
-        metrics = {"policy_loss": sums[1], "baseline_loss": b_loss, "entropy": sums[2],
-                   "grad_norm": sums[0]}
-        return ReinforceState(pp, p_opt, b_state), metrics
-
-    def per_step_update(state: ReinforceState, batch: Transition, hparams: ReinforceHParams
-                        ) -> tuple[ReinforceState, Metrics]:
-        num_episodes = batch.reward.shape[1]
-        w, disc = weights(state, batch, hparams)
-
-        def body(s: ReinforceState, xs: tuple[Any, ...]) -> tuple[ReinforceState, Array]:
-            # Per-step sums [grad norm, policy loss, entropy, baseline loss].
-            obs, action, w_t, disc_t, valid = xs
-            b, b_state, b_loss = baseline_step(baseline, s.baseline, obs, w_t, valid, hparams)
-            adv = jax.lax.stop_gradient(disc_t * (w_t - b))
-            pp, p_opt, sums = policy_step(s.policy_params, s.policy_opt_state, obs, action,
-                                          adv, valid, num_episodes,
-                                          jnp.asarray(num_episodes, jnp.float32), hparams)
-            sums = jnp.concatenate([sums, (b_loss * jnp.any(valid))[None]])
-            return ReinforceState(pp, p_opt, b_state), sums
-
-        xs = (batch.obs, batch.action, w, disc, batch.valid)
-        num_steps = batch.reward.shape[0]
-
-        # Valid steps form a prefix in episode mode: stop at the first block that starts
-        # with padding only (masked steps inside a block leave the state unchanged).
-        block = block_length(num_steps)
-
-        def cond(c: tuple[Array, ReinforceState, Array]) -> Array:
-            i = c[0]
-            first = jnp.minimum(i * block, num_steps - 1)
-            return (i < num_steps // block) & jnp.any(batch.valid[first])
-
-        def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
-            i, s, acc = c
-            chunk = jax.tree.map(
-                lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
-            )
-            s, sums = jax.lax.scan(body, s, chunk)
-            acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()),
-                                   acc[1:] + sums[:, 1:].sum(0)])
-            return i + 1, s, acc
-
-        # Metrics are summed inside the loop: evaluating the policy on the whole padded
-        # batch afterwards would cost more than the updates themselves.
-        _, new, acc = jax.lax.while_loop(
-            cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((4,), jnp.float32))
-        )
-        num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
-        num_updates = jnp.maximum(jnp.sum(jnp.any(batch.valid, axis=1)), 1).astype(jnp.float32)
-        metrics = {
-            "policy_loss": acc[1],
-            "baseline_loss": acc[3] / num_updates,
-            "entropy": acc[2] * num_episodes / num_valid,
-            "grad_norm": acc[0],
-        }
-        return new, metrics
-
-    def update(state: ReinforceState, batch: Transition, key: PRNGKey,
-               hparams: ReinforceHParams) -> tuple[ReinforceState, Metrics]:
-        if cfg.per_step_updates:
-            return per_step_update(state, batch, hparams)
-        return batch_update(state, batch, hparams)
-
-    return Learner(init=init, act=act, update=update, rollout_mode="episodes",
+    return Learner(init=functools.partial(_init, m), act=functools.partial(_act, m),
+                   update=functools.partial(_update, m), rollout_mode="episodes",
                    distribution=lambda s, o: policy.apply(s.policy_params, o),
                    value=(lambda s, o: baseline.value(s.baseline, o)) if learned else None,
                    spec=spec, env_action=learner_env_action(cfg, spec))

@@ -110,6 +110,32 @@ class TRPOState(NamedTuple):
     value_opt_state: Any
 
 
+def natural_step(surrogate: Callable[[Array], Array], mean_kl: Callable[[Array], Array],
+                 theta0: Array, g: Array, base: Array, hparams: TRPOHParams,
+                 cfg: TRPOConfig) -> tuple[Array, Array]:
+    """The natural-gradient step from ``theta0[D]``: ``x = F^-1 g`` by conjugate gradient,
+    scaled to the KL radius ``max_kl``; TRPO backtracks (halving) to the first fraction
+    within 1.5 ``max_kl`` that improves the surrogate (else keeps ``theta0``), NPG takes
+    the whole step. Returns ``(theta[D], fraction taken)``."""
+    x = conjugate_gradient(
+        lambda v: fisher_vector_product(mean_kl, theta0, v, hparams.damping), g,
+        cfg.cg_iterations,
+    )
+    xfx = x @ fisher_vector_product(mean_kl, theta0, x, hparams.damping)
+    beta = jnp.sqrt(2.0 * hparams.max_kl / jnp.maximum(xfx, 1e-12))
+    full = beta * x
+    if cfg.method == "npg":
+        return theta0 + full, jnp.asarray(1.0)
+    fracs = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=jnp.float32)
+    cands = theta0[None] + fracs[:, None] * full[None]
+    kls = jax.vmap(mean_kl)(cands)
+    gains = jax.vmap(surrogate)(cands) - base
+    ok = (kls <= hparams.max_kl * 1.5) & (gains > 0)
+    first = jnp.argmax(ok)
+    found = jnp.any(ok)
+    return jnp.where(found, cands[first], theta0), jnp.where(found, fracs[first], 0.0)
+
+
 def make_trpo(spec: EnvSpec, config: TRPOConfig, shape: RunShape) -> Learner:
     """Build TRPO or the natural policy gradient (``method="npg"``), streaming rollouts.
 
@@ -159,27 +185,8 @@ def make_trpo(spec: EnvSpec, config: TRPOConfig, shape: RunShape) -> Learner:
             return jnp.mean(kl_divergence(old, policy.apply(unravel(theta), obs)))
 
         g = jax.grad(surrogate)(theta0)
-        x = conjugate_gradient(
-            lambda v: fisher_vector_product(mean_kl, theta0, v, hparams.damping), g,
-            cfg.cg_iterations,
-        )
-        xfx = x @ fisher_vector_product(mean_kl, theta0, x, hparams.damping)
-        beta = jnp.sqrt(2.0 * hparams.max_kl / jnp.maximum(xfx, 1e-12))
-        full = beta * x
         base = surrogate(theta0)
-        if cfg.method == "npg":
-            theta = theta0 + full
-            accepted = jnp.asarray(1.0)
-        else:
-            fracs = 0.5 ** jnp.arange(cfg.line_search_steps, dtype=jnp.float32)
-            cands = theta0[None] + fracs[:, None] * full[None]
-            kls = jax.vmap(mean_kl)(cands)
-            gains = jax.vmap(surrogate)(cands) - base
-            ok = (kls <= hparams.max_kl * 1.5) & (gains > 0)
-            first = jnp.argmax(ok)
-            found = jnp.any(ok)
-            theta = jnp.where(found, cands[first], theta0)
-            accepted = jnp.where(found, fracs[first], 0.0)
+        theta, accepted = natural_step(surrogate, mean_kl, theta0, g, base, hparams, cfg)
         new_policy = unravel(theta)
 
         def v_loss(vp: Any, mb: tuple[Array, Array]) -> tuple[Array, Metrics]:

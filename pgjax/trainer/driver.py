@@ -261,41 +261,19 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
     else:
         carry = resume.carry
-    # One compiled chunk serves every chunk; when the chunks do not divide the run, the
-    # last one masks the iterations past its end.
-    # The chunk takes and returns the carry's leaves (a flat list), so that the compiled
-    # chunk's input shardings can be read back without rebuilding the carry's classes.
     leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
-    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
     if done < num_iterations:  # (a resumed run that had ended compiles nothing)
-        limit = num_iterations if num_iterations % chunk else None
-        length = chunk
-
-        def run_flat(leaves: list[Array], h: list[Array], i0: Array
-                     ) -> tuple[list[Array], Metrics]:
-            c, m = program.run(jax.tree.unflatten(carry_def, leaves),
-                               jax.tree.unflatten(hparams_def, h), length, start=i0,
-                               limit=limit)
-            return jax.tree.leaves(c), m
-
-        compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
-                                           jnp.zeros((), jnp.int32)).compile()
-        # On a mesh the partitioner may lay the carry out otherwise than it came in: every
-        # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
-        carry_in = compiled.input_shardings[0][0]
-        sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
-        nan_only = program.nan_only
-        finite_fn = jax.jit(lambda c: _finite_per_run(program, c, nan_only))
+        step = _compile_chunk(program, carry, hparams, chunk)
     compile_s = time.perf_counter() - t0
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
     start = time.perf_counter()
     offset = 0.0 if resume is None else float(resume.elapsed_s)
     first_done, steps0 = done, _steps_before(chunks, time_axis)
     while done < num_iterations:
-        if sharded:
-            leaves = jax.device_put(leaves, carry_in)
-        leaves, metrics = compiled(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
-        carry = jax.tree.unflatten(carry_def, leaves)
+        if step.sharded:
+            leaves = jax.device_put(leaves, step.carry_in)
+        leaves, metrics = step.run(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
+        carry = jax.tree.unflatten(step.carry_def, leaves)
         host = {k: np.asarray(v) for k, v in to_host(metrics).items()}
         if done + chunk > num_iterations:
             valid = num_iterations - done
@@ -315,8 +293,8 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         )
         record = Chunk(before, done, carry, host, progress)
         if stop_on_nonfinite:
-            report = nonfinite_report(host, np.asarray(to_host(finite_fn(carry))), before,
-                                      time_axis, nan_only)
+            report = nonfinite_report(host, np.asarray(to_host(step.finite(carry))), before,
+                                      time_axis, program.nan_only)
             if report is not None:
                 raise NonFiniteError(report, hooks.nonfinite(record, report),
                                      hooks.writes_checkpoints, time_axis == 1)
@@ -332,6 +310,43 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     state = to_host(carry.learner_state) if multiprocess() else carry.learner_state
     out = program.finalize(TrainOutput(state, metrics, eval_returns))
     return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9))
+
+
+class _CompiledChunk(NamedTuple):
+    """The compiled chunk of a run and what calling it needs."""
+
+    run: Any  # run(leaves, hparams_leaves, start) -> (leaves, metrics)
+    carry_def: Any
+    carry_in: Any  # the input sharding of the carry's leaves
+    sharded: bool
+    finite: Any  # finite(carry) -> [] or [runs] bools
+
+
+def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams: Any,
+                   chunk: int) -> _CompiledChunk:
+    """Compile one chunk of ``chunk`` iterations. One compiled chunk serves every chunk;
+    when the chunks do not divide the run, the last one masks the iterations past its
+    end. It takes and returns the carry's leaves (a flat list), so that its input
+    shardings can be read back without rebuilding the carry's classes."""
+    num_iterations = program.num_iterations
+    leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
+    carry_def, hparams_def = jax.tree.structure(carry), jax.tree.structure(hparams)
+    limit = num_iterations if num_iterations % chunk else None
+
+    def run_flat(leaves: list[Array], h: list[Array], i0: Array
+                 ) -> tuple[list[Array], Metrics]:
+        c, m = program.run(jax.tree.unflatten(carry_def, leaves),
+                           jax.tree.unflatten(hparams_def, h), chunk, start=i0, limit=limit)
+        return jax.tree.leaves(c), m
+
+    compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
+                                       jnp.zeros((), jnp.int32)).compile()
+    # On a mesh the partitioner may lay the carry out otherwise than it came in: every
+    # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
+    sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
+    nan_only = program.nan_only
+    return _CompiledChunk(compiled, carry_def, compiled.input_shardings[0][0], sharded,
+                          jax.jit(lambda c: _finite_per_run(program, c, nan_only)))
 
 
 def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
