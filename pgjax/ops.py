@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +24,59 @@ def block_length(num_steps: int, largest: int = 32) -> int:
     ``while_loop``): XLA's per-iteration cost of a while loop is paid once per block.
     """
     return max(d for d in range(1, min(largest, num_steps) + 1) if num_steps % d == 0)
+
+
+class _Blocks(NamedTuple):
+    """The loop state of ``scan_blocks``: blocks run, the scan's carry, the folded outputs."""
+
+    block: Array
+    carry: Any
+    outputs: Any
+
+
+def scan_blocks(step: Callable[[Any, Any], tuple[Any, Any]], carry: Any, xs: Any,
+                num_steps: int, go_on: Callable[[Array, Any], Array],
+                keep_outputs: bool = False,
+                fold: Callable[[Any, Any, Array], Any] | None = None,
+                initial: Any = None) -> tuple[Any, Array, Any]:
+    """``lax.scan(step, carry, xs)`` over ``num_steps`` steps (``xs`` leaves ``[T, ...]``),
+    run in blocks of ``block_length(num_steps)`` steps inside a ``while_loop`` that runs
+    block ``i`` only while ``go_on(i, carry)``: the one early-stopping loop (whole-episode
+    rollouts stop once every episode has ended; per-step REINFORCE once the steps left are
+    padding).
+
+    Each block's outputs are either written into a ``[num_steps, ...]`` buffer
+    (``keep_outputs``; steps never run leave zeros) or folded, ``fold(acc, outputs, i)``
+    from ``initial``, or dropped.
+
+    Returns:
+        ``(carry, blocks_run, outputs)`` (the buffer, the fold, or ``None``).
+    """
+    block = block_length(num_steps)
+    num_blocks = num_steps // block
+    block_xs = jax.tree.map(lambda x: x.reshape((num_blocks, block) + x.shape[1:]), xs)
+    outputs = initial
+    if keep_outputs:
+        example = jax.eval_shape(step, carry, jax.tree.map(lambda x: x[0], xs))[1]
+        outputs = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
+
+    def cond(state: _Blocks) -> Array:
+        return (state.block < num_blocks) & go_on(state.block, state.carry)
+
+    def loop(state: _Blocks) -> _Blocks:
+        i = state.block
+        c, chunk = jax.lax.scan(step, state.carry, jax.tree.map(lambda x: x[i], block_xs))
+        out = state.outputs
+        if keep_outputs:
+            out = jax.tree.map(
+                lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0),
+                out, chunk)
+        elif fold is not None:
+            out = fold(out, chunk, i)
+        return _Blocks(i + 1, c, out)
+
+    final = jax.lax.while_loop(cond, loop, _Blocks(jnp.zeros((), jnp.int32), carry, outputs))
+    return final.carry, final.block, final.outputs
 
 
 def global_norm(tree: Any) -> Array:

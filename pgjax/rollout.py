@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from pgjax.envs.core import Environment
 from pgjax.envs.wrappers import AutoReset, EpisodeStats
 from pgjax.normalize import pool_moments
-from pgjax.ops import block_length
+from pgjax.ops import block_length, scan_blocks
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
@@ -138,52 +138,6 @@ def rollout_stream(
     return jax.lax.scan(scan_step, carry, xs)  # type: ignore[no-any-return]
 
 
-class _Blocks(NamedTuple):
-    """The loop state of ``_scan_blocks``: blocks run, the scan's carry, the outputs."""
-
-    block: Array
-    carry: Any
-    outputs: Any
-
-
-def _scan_blocks(step: Callable[[Any, Any], tuple[Any, Any]], carry: Any, xs: Any,
-                 num_steps: int, alive: Callable[[Any], Array], keep_outputs: bool
-                 ) -> tuple[Any, Array, Any]:
-    """``lax.scan(step, carry, xs)`` over ``num_steps`` steps, run in blocks of
-    ``block_length(num_steps)`` steps inside a ``while_loop`` that stops after the first
-    block at whose end no entry of ``alive(carry)`` is true: the one early-stopping loop of
-    the whole-episode rollouts. The outputs (``keep_outputs``) are written into a
-    ``[num_steps, ...]`` buffer once per block; steps never run leave zeros.
-
-    Returns:
-        ``(carry, blocks_run, outputs)`` (``outputs`` is ``None`` without
-        ``keep_outputs``).
-    """
-    block = block_length(num_steps)
-    num_blocks = num_steps // block
-    block_xs = jax.tree.map(lambda x: x.reshape((num_blocks, block) + x.shape[1:]), xs)
-    outputs = None
-    if keep_outputs:
-        example = jax.eval_shape(step, carry, jax.tree.map(lambda x: x[0], xs))[1]
-        outputs = jax.tree.map(lambda x: jnp.zeros((num_steps,) + x.shape, x.dtype), example)
-
-    def cond(state: _Blocks) -> Array:
-        return (state.block < num_blocks) & jnp.any(alive(state.carry))
-
-    def loop(state: _Blocks) -> _Blocks:
-        i = state.block
-        c, chunk = jax.lax.scan(step, state.carry, jax.tree.map(lambda x: x[i], block_xs))
-        out = state.outputs
-        if keep_outputs:
-            out = jax.tree.map(
-                lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, i * block, axis=0),
-                out, chunk)
-        return _Blocks(i + 1, c, out)
-
-    final = jax.lax.while_loop(cond, loop, _Blocks(jnp.zeros((), jnp.int32), carry, outputs))
-    return final.carry, final.block, final.outputs
-
-
 class _EpisodesCarry(NamedTuple):
     """The scan carry of ``rollout_episodes``: the environments and which still run."""
 
@@ -224,8 +178,8 @@ def rollout_episodes(
 
     # Steps run in blocks, so the buffer is written once per block and the loop can stop
     # early.
-    final, _, batch = _scan_blocks(scan_step, _EpisodesCarry(carry, alive0), xs, num_steps,
-                                   lambda state: state.alive, keep_outputs=True)
+    final, _, batch = scan_blocks(scan_step, _EpisodesCarry(carry, alive0), xs, num_steps,
+                                  lambda _, state: jnp.any(state.alive), keep_outputs=True)
     carry = final.rollout
     last = batch.valid[-1] & ~batch.terminated[-1] & ~batch.truncated[-1]
     batch = batch._replace(truncated=batch.truncated.at[-1].set(batch.truncated[-1] | last))
@@ -379,8 +333,8 @@ def rollout_returns(
     acc0 = _ReturnsCarry(carry.env_state, carry.obs, jnp.ones((num_envs,), bool),
                          jnp.zeros((num_envs,), jnp.float32), jnp.zeros((num_envs,), jnp.int32),
                          zeros_obs, zeros_obs)
-    acc, blocks, _ = _scan_blocks(one_step, acc0, (act_keys, env_keys), num_steps,
-                                  lambda a: a.alive, keep_outputs=False)
+    acc, blocks, _ = scan_blocks(one_step, acc0, (act_keys, env_keys), num_steps,
+                                 lambda _, a: jnp.any(a.alive))
     # Per-environment moments, merged across environments (Chan et al.).
     n_b = acc.length.astype(jnp.float32).reshape((-1,) + (1,) * (obs0.ndim - 1))
     offset = acc.obs_sum / jnp.maximum(n_b, 1.0)

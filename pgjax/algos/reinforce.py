@@ -42,7 +42,7 @@ from pgjax.envs.core import EnvSpec
 from pgjax.envs.spaces import Box
 from pgjax.estimators import ESTIMATORS, step_weights
 from pgjax.nets import Network, make_value
-from pgjax.ops import block_length, global_norm, masked_mean
+from pgjax.ops import block_length, global_norm, masked_mean, scan_blocks
 from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
@@ -285,26 +285,17 @@ def _per_step_update(m: _Parts, state: ReinforceState, batch: Transition, hparam
     # with padding only (masked steps inside a block leave the state unchanged).
     block = block_length(num_steps)
 
-    def cond(c: tuple[Array, ReinforceState, Array]) -> Array:
-        i = c[0]
-        first = jnp.minimum(i * block, num_steps - 1)
-        return (i < num_steps // block) & jnp.any(batch.valid[first])
+    def go_on(i: Array, _: ReinforceState) -> Array:
+        return jnp.any(batch.valid[jnp.minimum(i * block, num_steps - 1)])
 
-    def loop(c: tuple[Array, ReinforceState, Array]) -> tuple[Array, ReinforceState, Array]:
-        i, s, acc = c
-        chunk = jax.tree.map(
-            lambda x: jax.lax.dynamic_slice_in_dim(x, i * block, block, axis=0), xs
-        )
-        s, sums = jax.lax.scan(body, s, chunk)
-        acc = jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()),
-                               acc[1:] + sums[:, 1:].sum(0)])
-        return i + 1, s, acc
+    def fold(acc: Array, sums: Array, _: Array) -> Array:
+        return jnp.concatenate([jnp.maximum(acc[:1], sums[:, 0].max()),
+                                acc[1:] + sums[:, 1:].sum(0)])
 
     # Metrics are summed inside the loop: evaluating the policy on the whole padded
     # batch afterwards would cost more than the updates themselves.
-    _, new, acc = jax.lax.while_loop(
-        cond, loop, (jnp.zeros((), jnp.int32), state, jnp.zeros((4,), jnp.float32))
-    )
+    new, _, acc = scan_blocks(body, state, xs, num_steps, go_on, fold=fold,
+                              initial=jnp.zeros((4,), jnp.float32))
     num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
     num_updates = jnp.maximum(jnp.sum(jnp.any(batch.valid, axis=1)), 1).astype(jnp.float32)
     metrics = {
