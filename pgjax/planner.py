@@ -140,11 +140,11 @@ def _build_search(env: Environment, spec: AlgoSpec, config: Any, loop: Any, name
         raise ValueError(f"max_steps=None is not allowed on {env.name}, which has no time "
                          "limit: give max_steps, the cut of the candidates' episodes")
     learner = spec.make(env.spec, config, RunShape(0, int(num_steps), loop.num_generations))
-    pop = learner.population
-    if pop is None:
-        raise ValueError(f"{name}: a 'candidates' learner needs a population")
-    num_envs = int(pop.num_candidates) * int(pop.episodes_per_candidate)
-    return learner, RunShape(num_envs, int(num_steps), int(loop.num_generations))
+    if learner.loop is None or learner.loop.num_envs is None:
+        raise ValueError(f"{name}: a 'candidates' learner needs its own loop, which fixes "
+                         "its environments (a SearchLoop)")
+    return learner, RunShape(int(learner.loop.num_envs), int(num_steps),
+                             int(loop.num_generations))
 
 
 def run_keys(seed: int, num_seeds: int, num_configs: int = 1) -> PRNGKey:
@@ -194,18 +194,7 @@ class Plan:
         """What will run: ``"ppo on CartPole-v1, 1 configuration(s) x 1 seed(s), 977
         iterations of 4 envs x 128 steps = 500,224 steps per run"``."""
         trainer = self.built.trainer
-        steps = trainer.num_iterations * trainer.steps_per_iteration
-        pop = trainer.population
-        if pop is not None:
-            shape = (f"{trainer.num_iterations} generations of {pop.num_candidates} "
-                     f"candidates x {pop.episodes_per_candidate} episode(s) of at most "
-                     f"{trainer.num_steps} steps = at most {steps:,} steps per run")
-        else:
-            budget = trainer.settings.get("total_steps", steps)
-            rounded = (f" (total_steps {budget:,} rounded up to whole rollouts)"
-                       if steps != budget else "")
-            shape = (f"{trainer.num_iterations} iterations of {trainer.num_envs} envs x "
-                     f"{trainer.num_steps} steps = {steps:,} steps per run{rounded}")
+        shape = trainer.loop.describe(trainer)
         return (f"{self.config['algo']} on {self.config['env']}, {len(self.combos)} "
                 f"configuration(s) x {self.spec.num_seeds} seed(s), {shape}")
 
@@ -219,8 +208,8 @@ def plan(spec: RunSpec) -> Plan:
     num_runs = spec.num_runs
     built = build(spec.env, spec.algo, spec.env_options, num_runs, **spec.settings)
     layout = device_layout(spec.devices, spec.env_devices, num_runs=num_runs,
-                           num_envs=None if built.trainer.population is not None
-                           else built.trainer.num_envs)
+                           num_envs=built.trainer.num_envs if built.trainer.loop.splits_envs
+                           else None)
     trainer = built.trainer.on_devices(layout)
     hparams = built.hparams
     combos: list[dict[str, float]] = [{}]

@@ -6,7 +6,7 @@ Everything here is a pytree (NamedTuple), so it passes through ``jit``, ``vmap``
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import jax
 
@@ -124,24 +124,38 @@ class Population(NamedTuple):
     center_episodes: int = 0
 
 
-class Loop(NamedTuple):
+class Loop(Protocol):
     """How a method runs in the one trainer (``Learner.loop``): the trainer never asks
-    which kind of method it holds, it runs the method's loop.
+    which kind of method it holds, it runs the method's loop (``GradientLoop`` of
+    ``pgjax.trainer``, ``SearchLoop`` of ``pgjax.search.learner``).
 
     Attributes:
-        rollout_env: ``rollout_env(env) -> env``, the stack the method's rollouts step
-            (the trainer resets it at ``init``; gradient learners add episode statistics
-            and automatic resets, gradient-free ones step the bare environment).
-        iterate: ``iterate(trainer, key, carry, hparams, env_params) -> (carry,
-            metrics)``, one iteration from the ``TrainCarry`` ``carry`` with the
-            iteration's key; ``trainer`` gives the run's environment, shape and layout.
         nan_only: only NaN counts as non-finite in the method's metrics and state
             (gradient-free methods keep a fitness of -inf on purpose).
+        num_envs: the environments the loop steps per iteration, when it fixes them
+            (``None``: the run shape's ``num_envs``).
+        splits_envs: whether that batch may be split over devices (``env_devices``).
     """
 
-    rollout_env: Any
-    iterate: Any
-    nan_only: bool = False
+    @property
+    def nan_only(self) -> bool: ...
+
+    @property
+    def num_envs(self) -> int | None: ...
+
+    @property
+    def splits_envs(self) -> bool: ...
+
+    def rollout_env(self, env: Any) -> Any:
+        """The stack the method's rollouts step (the trainer resets it at ``init``)."""
+
+    def iterate(self, trainer: Any, key: PRNGKey, carry: Any, hparams: Any,
+                env_params: Any) -> tuple[Any, Metrics]:
+        """One iteration from the ``TrainCarry`` ``carry`` with the iteration's key;
+        ``trainer`` gives the run's environment, shape and layout."""
+
+    def describe(self, trainer: Any) -> str:
+        """What one run is, in words (``Plan.describe``)."""
 
 
 class Learner(NamedTuple):
@@ -160,8 +174,8 @@ class Learner(NamedTuple):
             ``hparams`` is ``None``: their searcher keeps its hyperparameters in its state).
         rollout_mode: ``"episodes"`` (each update sees whole episodes, started afresh),
             ``"stream"`` (environments continue across updates) or ``"candidates"``
-            (gradient-free search: ``update`` receives the ``EpisodeReturns`` of the
-            ``population``'s episodes, not transitions).
+            (gradient-free search, whose ``SearchLoop`` gives ``update`` the
+            ``EpisodeReturns`` of its candidates' episodes, not transitions).
         distribution: ``distribution(state, obs[B, ...])`` the policy's action distribution,
             with any observation normalisation applied as when acting.
         value: ``value(state, obs[B, ...]) -> [B]`` the critic or baseline (``None`` if the
@@ -172,7 +186,6 @@ class Learner(NamedTuple):
             learner's actions (what it stores and scores) to the environment's, applied
             only at the environment boundary: Gaussian actions clipped to a ``Box``, or
             tanh-squashed and scaled into it (``None``: the identity).
-        population: how the candidates act (``"candidates"`` mode only).
         loop: the method's own ``Loop`` (``None``: the trainer's loop of its
             ``rollout_mode``, ``"episodes"`` or ``"stream"``).
         observation_stats: ``observation_stats(state) -> record`` with ``mean`` and
@@ -188,6 +201,5 @@ class Learner(NamedTuple):
     value: Any = None
     spec: Any = None
     env_action: Any = None
-    population: Population | None = None
     loop: Loop | None = None
     observation_stats: Any = None

@@ -107,7 +107,7 @@ def v2t_cartpole() -> pgjax.Result:
 
 def test_ars_v2t_solves_cartpole_with_a_linear_policy(v2t_cartpole: pgjax.Result) -> None:
     r = v2t_cartpole
-    assert r.trainer.population is not None and r.trainer.population.num_candidates == 16
+    assert r.trainer.loop.population.num_candidates == 16
     assert np.all(r.eval_returns == 500.0)  # greedy
     state = r.state.obs_filter
     assert float(state.num_seen) == r.metrics["env_steps"][-1]  # every state seen, once
@@ -164,7 +164,7 @@ def corridor() -> dict[str, Any]:
     flat = flat_params(policy, jnp.zeros((1, 1)))
     objective = pgjax.exact.make_objective(env, params, policy)
     exact = np.asarray(jax.grad(lambda x: objective(flat.unravel(x)))(jnp.zeros(2)))
-    assert trainer.population is not None and trainer.population.num_candidates == 8
+    assert trainer.loop.population.num_candidates == 8
     return {"env": env, "params": params, "policy": policy, "flat": flat,
             "J": lambda x: objective(flat.unravel(x)), "exact": exact}
 
@@ -243,7 +243,7 @@ def test_common_random_numbers_give_equal_candidates_equal_returns() -> None:
     trainer, hp = pgjax.make_trainer("ShortCorridor-v0", "spsa", sample_actions=True,
                                      max_steps=200, common_random_numbers=True,
                                      episodes_per_candidate=4, num_generations=1)
-    pop = trainer.population
+    pop = trainer.loop.population
     assert pop is not None and pop.common_random_numbers
     carry = trainer.init(jax.random.key(0), hp)
     same = carry.learner_state._replace(

@@ -363,7 +363,7 @@ def test_cmaes_solves_cartpole_with_a_linear_policy() -> None:
     # 10 candidates x 3 episodes, 10 generations; 18 of 18 seeds tried reach 500
     r = pgjax.train("CartPole-v1", cmaes_spec(episodes_per_candidate=3), seed=0,
                     num_seeds=3)
-    assert r.trainer.population is not None and r.trainer.population.num_candidates == 10
+    assert r.trainer.loop.population.num_candidates == 10
     assert np.all(r.eval_returns.mean(axis=1) >= 475.0), r.eval_returns.mean(axis=1)
     assert np.all(r.metrics["sigma"] > 0) and np.all(np.isfinite(r.metrics["condition"]))
 

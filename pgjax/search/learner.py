@@ -36,7 +36,7 @@ from pgjax.normalize import merge_moments
 from pgjax.rollout import EpisodeReturns, reset_batch, rollout_returns
 from pgjax.search.core import Searcher
 from pgjax.settings import check_fields, setting
-from pgjax.types import Array, Learner, Loop, Metrics, Population, PRNGKey, RunShape
+from pgjax.types import Array, Learner, Metrics, Population, PRNGKey, RunShape
 
 POLICIES = ("linear", "mlp")
 MIN_VARIANCE = 1e-8
@@ -222,50 +222,74 @@ def population_returns(k_reset: PRNGKey, k_run: PRNGKey, env: Environment, env_p
                            max_steps, env_action, key_groups)
 
 
-def _search_iterate(trainer: Any, key: PRNGKey, carry: Any, hparams: Any, params: Any
-                    ) -> tuple[Any, Metrics]:
-    """A gradient-free learner's iteration in the trainer (``Loop.iterate``): the
-    candidates' episodes, ``update`` (tell, then ask), and the current solution's greedy
-    episodes as ``center_return`` when the method asks for them."""
-    from pgjax.trainer import TrainCarry
+@dataclass(frozen=True)
+class SearchLoop:
+    """A gradient-free learner's loop in the trainer (``pgjax.types.Loop``): each
+    iteration the episodes of its ``population``'s candidates (the bare environment: the
+    fitness needs returns only), then ``update`` (tell, then ask), and the current
+    solution's greedy episodes as ``center_return`` when the method asks for them."""
 
-    learner, env = trainer.learner, trainer.env
-    pop = learner.population
-    k_reset, k_roll, k_update, k_center = jax.random.split(key, 4)
-    state = carry.learner_state
-    groups = pop.episodes_per_candidate if pop.common_random_numbers else None
+    population: Population
 
-    def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-        return pop.act(k, state, obs)  # type: ignore[no-any-return]
+    @property
+    def nan_only(self) -> bool:
+        return True  # a diverged candidate's fitness is -inf on purpose
 
-    res = population_returns(k_reset, k_roll, env, params, act_fn, trainer.num_envs,
-                             trainer.num_steps, learner.env_action, groups)
-    state, learner_metrics = learner.update(state, res, k_update, None)
-    env_steps = carry.env_steps + jnp.sum(res.lengths).astype(jnp.float32)
-    metrics = dict(learner_metrics)
-    metrics.update(
-        episode_return=jnp.mean(res.returns),
-        episode_length=jnp.mean(res.lengths.astype(jnp.float32)),
-        num_episodes=jnp.asarray(trainer.num_envs, jnp.int32),
-        env_steps=env_steps,
-        simulated_steps=res.simulated_steps,
-    )
-    if pop.center_episodes > 0:
-        k_reset, k_run = jax.random.split(k_center)
+    @property
+    def splits_envs(self) -> bool:
+        return False  # the candidates' episodes are one batch
 
-        def greedy(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-            return learner.act(k, state, obs, True)  # type: ignore[no-any-return]
+    @property
+    def num_envs(self) -> int:
+        """``P x E``: every candidate's episode slots."""
+        return int(self.population.num_candidates) * int(self.population.episodes_per_candidate)
 
-        center = population_returns(k_reset, k_run, env, params, greedy,
-                                    pop.center_episodes, trainer.eval_max_steps,
-                                    learner.env_action, None)
-        metrics["center_return"] = jnp.mean(center.returns)
-    return TrainCarry(state, carry.rollout, carry.iteration + 1, env_steps,
-                      carry.key), metrics
+    def rollout_env(self, env: Environment) -> Environment:
+        return env
 
+    def iterate(self, trainer: Any, key: PRNGKey, carry: Any, hparams: Any, params: Any
+                ) -> tuple[Any, Metrics]:
+        from pgjax.trainer import TrainCarry
 
-# Candidates' fitness needs returns only: the bare environment, no statistics or resets.
-SEARCH_LOOP = Loop(rollout_env=lambda env: env, iterate=_search_iterate, nan_only=True)
+        learner, env, pop = trainer.learner, trainer.env, self.population
+        k_reset, k_roll, k_update, k_center = jax.random.split(key, 4)
+        state = carry.learner_state
+        groups = pop.episodes_per_candidate if pop.common_random_numbers else None
+
+        def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+            return pop.act(k, state, obs)  # type: ignore[no-any-return]
+
+        res = population_returns(k_reset, k_roll, env, params, act_fn, trainer.num_envs,
+                                 trainer.num_steps, learner.env_action, groups)
+        state, learner_metrics = learner.update(state, res, k_update, None)
+        env_steps = carry.env_steps + jnp.sum(res.lengths).astype(jnp.float32)
+        metrics = dict(learner_metrics)
+        metrics.update(
+            episode_return=jnp.mean(res.returns),
+            episode_length=jnp.mean(res.lengths.astype(jnp.float32)),
+            num_episodes=jnp.asarray(trainer.num_envs, jnp.int32),
+            env_steps=env_steps,
+            simulated_steps=res.simulated_steps,
+        )
+        if pop.center_episodes > 0:
+            k_reset, k_run = jax.random.split(k_center)
+
+            def greedy(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
+                return learner.act(k, state, obs, True)  # type: ignore[no-any-return]
+
+            center = population_returns(k_reset, k_run, env, params, greedy,
+                                        pop.center_episodes, trainer.eval_max_steps,
+                                        learner.env_action, None)
+            metrics["center_return"] = jnp.mean(center.returns)
+        return TrainCarry(state, carry.rollout, carry.iteration + 1, env_steps,
+                          carry.key), metrics
+
+    def describe(self, trainer: Any) -> str:
+        pop = self.population
+        steps = trainer.num_iterations * trainer.steps_per_iteration
+        return (f"{trainer.num_iterations} generations of {pop.num_candidates} "
+                f"candidates x {pop.episodes_per_candidate} episode(s) of at most "
+                f"{trainer.num_steps} steps = at most {steps:,} steps per run")
 
 
 def worst_for_nan(fitness: Array) -> Array:
@@ -369,7 +393,7 @@ def make_search_learner(env_spec: EnvSpec, config: SearchSettings, shape: RunSha
                             int(config.center_episodes))
     return Learner(init=init, act=act, update=update, rollout_mode="candidates",
                    distribution=center_distribution, value=None, spec=env_spec,
-                   env_action=env_action, population=population, loop=SEARCH_LOOP,
+                   env_action=env_action, loop=SearchLoop(population),
                    observation_stats=_obs_filter if normalize else None)
 
 

@@ -107,7 +107,6 @@ class BatchedTrainer:
         self.steps_per_iteration = trainer.steps_per_iteration
         self.time_axis = 0 if self.num_runs == 1 else 1
         self.layout = layout = trainer.layout
-        self.population = trainer.population
         self.nan_only = trainer.nan_only
         run_devices = layout.runs if layout is not None else 1
         if self.num_runs % run_devices:

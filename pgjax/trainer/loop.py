@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copy
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -117,11 +116,31 @@ class TrainOutput(NamedTuple):
     eval_returns: Array
 
 
-def _gradient_iterate(episode_mode: bool) -> Callable[..., tuple[TrainCarry, Metrics]]:
-    """A gradient learner's iteration: a rollout (whole episodes from fresh resets, or
-    ``T`` steps of continuing environments) and ``learner.update`` on its transitions."""
+@dataclass(frozen=True)
+class GradientLoop:
+    """A gradient learner's loop (``pgjax.types.Loop``): a rollout (whole episodes from
+    fresh resets, or ``T`` steps of continuing environments) and ``learner.update`` on its
+    transitions."""
 
-    def iterate(trainer: Trainer, key: PRNGKey, carry: TrainCarry, hparams: Any,
+    episode_mode: bool
+
+    @property
+    def nan_only(self) -> bool:
+        return False
+
+    @property
+    def num_envs(self) -> None:
+        return None  # the run shape's
+
+    @property
+    def splits_envs(self) -> bool:
+        return True
+
+    def rollout_env(self, env: Environment) -> Environment:
+        # whole episodes need no automatic reset
+        return training_env(env, episode_mode=self.episode_mode)
+
+    def iterate(self, trainer: Trainer, key: PRNGKey, carry: TrainCarry, hparams: Any,
                 params: Any) -> tuple[TrainCarry, Metrics]:
         learner, env, layout = trainer.learner, trainer._wrapped, trainer.layout
         k_reset, k_roll, k_update = jax.random.split(key, 3)
@@ -130,7 +149,7 @@ def _gradient_iterate(episode_mode: bool) -> Callable[..., tuple[TrainCarry, Met
         def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
             return learner.act(k, state, obs)  # type: ignore[no-any-return]
 
-        if episode_mode:
+        if self.episode_mode:
             rc = shard_envs(reset_batch(k_reset, env, params, trainer.num_envs), layout)
             rc, batch = rollout_episodes(k_roll, env, params, act_fn, rc, trainer.num_steps,
                                          learner.env_action)
@@ -152,15 +171,18 @@ def _gradient_iterate(episode_mode: bool) -> Callable[..., tuple[TrainCarry, Met
             metrics[f"info/{name}"] = masked_mean(jnp.asarray(value, jnp.float32), batch.valid)
         return TrainCarry(state, rc, carry.iteration + 1, env_steps, carry.key), metrics
 
-    return iterate
+    def describe(self, trainer: Trainer) -> str:
+        steps = trainer.num_iterations * trainer.steps_per_iteration
+        budget = trainer.settings.get("total_steps", steps)
+        rounded = (f" (total_steps {budget:,} rounded up to whole rollouts)"
+                   if steps != budget else "")
+        return (f"{trainer.num_iterations} iterations of {trainer.num_envs} envs x "
+                f"{trainer.num_steps} steps = {steps:,} steps per run{rounded}")
 
 
 # The loops of gradient learners that bring none of their own (``Learner.loop is None``),
-# by ``rollout_mode``: whole episodes (no automatic reset needed) or continuing streams.
-GRADIENT_LOOPS = {
-    "episodes": Loop(lambda env: training_env(env, episode_mode=True), _gradient_iterate(True)),
-    "stream": Loop(lambda env: training_env(env, episode_mode=False), _gradient_iterate(False)),
-}
+# by ``rollout_mode``.
+GRADIENT_LOOPS = {"episodes": GradientLoop(True), "stream": GradientLoop(False)}
 
 
 class Trainer:
@@ -183,10 +205,6 @@ class Trainer:
         self.learner = learner
         self.config = config
         self.shape = shape
-        self.population = learner.population
-        if (learner.rollout_mode == "candidates") != (self.population is not None):
-            raise ValueError("a learner has a population exactly when its rollout_mode is "
-                             f"'candidates' (rollout_mode={learner.rollout_mode!r})")
         if learner.loop is None and learner.rollout_mode not in GRADIENT_LOOPS:
             raise ValueError(f"rollout_mode={learner.rollout_mode!r} needs the learner's own "
                              f"loop; the trainer's are {', '.join(GRADIENT_LOOPS)}")
