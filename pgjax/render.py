@@ -192,6 +192,13 @@ def _write_gif(path: Path, frames: Sequence[Any], frame_ms: int) -> None:
                        duration=frame_ms, loop=0)
 
 
+def _write_html(path: Path | None, html: str | None) -> None:
+    """brax's viewer page beside the GIF (nothing for other environments)."""
+    if path is not None and html is not None:
+        with atomic_open(path) as f:
+            f.write(html)
+
+
 def _checked_gif(path: str | os.PathLike[str], overwrite: bool) -> Path:
     """``path`` as the GIF to write: ending in .gif, in a folder that exists, free (or
     ``overwrite``)."""
@@ -296,9 +303,7 @@ def render_episode(
     num_steps = len(episode.rewards)
     images = _captioned(env_obj.name, drawer.frames(episode.states), returns)
     _write_gif(out, images, frame_ms)
-    if html_out is not None and html is not None:
-        with atomic_open(html_out) as f:
-            f.write(html)
+    _write_html(html_out, html)
     return RenderResult(out, html_out, num_steps, len(images), float(returns[-1]),
                         episode.terminated, drawer.renderer)
 

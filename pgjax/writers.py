@@ -463,6 +463,17 @@ def plot_curves(
     return _render(path, drawn, marks, xlabel, ylabel, title, hline, xscale)
 
 
+def _checked_evals(eval_returns: Any, num_runs: int) -> np.ndarray | None:
+    """``eval_returns`` as ``[num_runs]`` floats (``None`` stays ``None``)."""
+    if eval_returns is None:
+        return None
+    evals = np.asarray(eval_returns, np.float64).reshape(-1)
+    if evals.shape != (num_runs,):
+        raise ValueError(f"eval_returns has shape {np.shape(eval_returns)}; expected "
+                         f"[{num_runs}] (one mean greedy return per run)")
+    return evals
+
+
 def plot_training_run(
     path: str | Path,
     x: np.ndarray,
@@ -523,14 +534,7 @@ def plot_training_run(
             f"[{num_runs}, N] (len(configs)={len(configs)} x seeds_per_config={spc}) "
             "and x [N]"
         )
-    evals = None
-    if eval_returns is not None:
-        evals = np.asarray(eval_returns, np.float64).reshape(-1)
-        if evals.shape != (num_runs,):
-            raise ValueError(
-                f"eval_returns has shape {np.shape(eval_returns)}; expected [{num_runs}] "
-                "(one mean greedy return per run)"
-            )
+    evals = _checked_evals(eval_returns, num_runs)
     y = fill_gaps(y)
     drawn, marks = [], []
     finite_x = x[np.isfinite(x)]
