@@ -274,14 +274,14 @@ def _print_result(result: Any, spec: Any) -> None:
 
 def _plot_run(result: Any, out: Path) -> None:
     """``out/learning_curve.png``: the training returns and the final evaluation."""
-    from pgjax.runs import config_labels
     from pgjax.writers import plot_training_run
 
     summary = result.summary
     assert summary is not None
-    head = result.eval_returns.reshape(result.num_runs, -1)
-    per_run = head.mean(axis=-1) if head.size else None
-    labels = config_labels(result.combos, result.config["algo"])
+    configs = summary["configs"]
+    per_run = (np.array([x for c in configs for x in c["eval_per_seed"]])
+               if summary["eval_episodes"] else None)
+    labels = [c["label"] for c in configs]
     x = np.atleast_2d(result.metrics["env_steps"]).mean(axis=0)
     curves = np.atleast_2d(result.metrics["episode_return"])
     plot_training_run(out / "learning_curve.png", x, curves, labels,

@@ -180,7 +180,7 @@ class Plan:
 
     @property
     def num_runs(self) -> int:
-        return len(self.combos) * self.spec.num_seeds
+        return self.spec.num_runs
 
     @property
     def layout(self) -> DeviceLayout | None:

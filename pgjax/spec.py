@@ -78,7 +78,7 @@ def _number(x: Any) -> bool:
     return isinstance(x, numbers.Real) and not isinstance(x, bool)
 
 
-def check_sweep(sweep: Any, where: str = "") -> dict[str, tuple[float, ...]]:
+def check_sweep(sweep: Any) -> dict[str, tuple[float, ...]]:
     """``sweep`` as ``{name: (values, ...)}`` floats; ``ValueError`` unless it is a mapping
     of names to non-empty lists of numbers (``None``: no sweep)."""
     if sweep is None:
@@ -86,17 +86,17 @@ def check_sweep(sweep: Any, where: str = "") -> dict[str, tuple[float, ...]]:
     if not isinstance(sweep, Mapping) or not all(
             isinstance(k, str) and isinstance(v, Sequence) and not isinstance(v, str) and v
             and all(_number(x) for x in v) for k, v in sweep.items()):
-        raise ValueError(f"{where}sweep={sweep!r} is not allowed: null or a table of "
+        raise ValueError(f"sweep={sweep!r} is not allowed: null or a table of "
                          "setting = [numbers]")
     return {k: tuple(float(x) for x in v) for k, v in sweep.items()}
 
 
-def check_count_or_all(name: str, value: Any, where: str = "") -> int | str | None:
+def check_count_or_all(name: str, value: Any) -> int | str | None:
     """``devices`` / ``run_batch``: ``None``, ``"all"`` or a positive integer."""
     if value is None or value == "all":
         return value  # type: ignore[no-any-return]
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"{where}{name}={value!r} is not allowed: a positive integer or "
+        raise ValueError(f"{name}={value!r} is not allowed: a positive integer or "
                          "'all'")
     return int(value)
 
@@ -155,7 +155,7 @@ class RunSpec:
         check_count("env_devices", self.env_devices)
         fix(self, "seed", int(self.seed))
         fix(self, "num_seeds", int(self.num_seeds))
-        fix(self, "sweep", check_sweep(dict(self.sweep) if self.sweep else None))
+        fix(self, "sweep", check_sweep(self.sweep or None))
         fix(self, "devices", check_count_or_all("devices", self.devices))
         fix(self, "run_batch", check_count_or_all("run_batch", self.run_batch))
         if not isinstance(self.settings, Mapping):
@@ -228,9 +228,7 @@ class RunSpec:
                        settings={k: v for k, v in data.items() if k not in RUN_KEYS},
                        env_options=data.get("env_options") or {},
                        seed=data.get("seed", 0), num_seeds=data.get("num_seeds", 1),
-                       sweep=check_sweep(data.get("sweep"), where),
-                       run_batch=check_count_or_all("run_batch", run_batch, where),
-                       **options)
+                       sweep=data.get("sweep") or {}, run_batch=run_batch, **options)
         except ValueError as exc:
             if where and not str(exc).startswith(where):
                 raise ValueError(f"{where}{exc}") from exc
