@@ -202,6 +202,24 @@ class _Painter:
         return np.asarray(self.drawer.frames([inner])[0], np.uint8)
 
 
+def _painter_of(adapter: Any, entry: str) -> _Painter | None:
+    """The painter of a ``GymEnv`` or ``GymVectorEnv`` that is asked to ``render()``, made
+    on first use; ``None`` (with gymnasium's warning) without ``render_mode``, gymnasium's
+    ``ResetNeeded`` before ``reset()``. ``entry`` names the function that takes
+    ``render_mode``."""
+    import gymnasium
+
+    if adapter.render_mode is None:
+        gymnasium.logger.warn("render() was called with render_mode=None; pass "
+                              f"render_mode='rgb_array' to {entry}")
+        return None
+    if adapter.state is None:
+        raise gymnasium.error.ResetNeeded("call reset() before render()")
+    if adapter._painter is None:
+        adapter._painter = _Painter(adapter.pgjax_env, adapter.pgjax_params, adapter._size)
+    return adapter._painter  # type: ignore[no-any-return]
+
+
 def _check_render(env: Environment, render_mode: str | None, size: Any) -> tuple[int, int]:
     modes = ["rgb_array"] if can_draw(env) else []
     if render_mode is not None and render_mode not in modes:

@@ -16,6 +16,7 @@ from pgjax.envs.gymnasium.common import (
     _fresh_seed,
     _numpy_tree,
     _Painter,
+    _painter_of,
     _Ref,
     _render_fps,
     _reset_one,
@@ -90,15 +91,8 @@ def _gym_env_class() -> type:
             return obs, float(reward), bool(terminated), bool(truncated), info
 
         def render(self) -> np.ndarray | None:
-            if self.render_mode is None:
-                gymnasium.logger.warn("render() was called with render_mode=None; pass "
-                                      "render_mode='rgb_array' to to_gymnasium")
-                return None
-            if self.state is None:
-                raise gymnasium.error.ResetNeeded("call reset() before render()")
-            if self._painter is None:
-                self._painter = _Painter(self.pgjax_env, self.pgjax_params, self._size)
-            return self._painter.frame(self.state)
+            painter = _painter_of(self, "to_gymnasium")
+            return None if painter is None else painter.frame(self.state)
 
         def __repr__(self) -> str:
             return f"<GymEnv {self.pgjax_env!r}>"

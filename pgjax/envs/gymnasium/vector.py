@@ -26,6 +26,7 @@ from pgjax.envs.gymnasium.common import (
     _fresh_seed,
     _numpy_tree,
     _Painter,
+    _painter_of,
     _Ref,
     _render_fps,
     _reset_all,
@@ -180,15 +181,9 @@ class GymVectorEnv(VectorEnv):  # type: ignore[type-arg]
         return infos
 
     def render(self) -> tuple[np.ndarray, ...] | None:
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() was called with render_mode=None; pass "
-                                  "render_mode='rgb_array' to to_gymnasium_vector")
+        painter = _painter_of(self, "to_gymnasium_vector")
+        if painter is None:
             return None
-        if self.state is None:
-            raise gymnasium.error.ResetNeeded("call reset() before render()")
-        if self._painter is None:
-            self._painter = _Painter(self.pgjax_env, self.pgjax_params, self._size)
-        painter = self._painter
         return tuple(painter.frame(_pick(self.state, i)) for i in range(self.num_envs))
 
     def __repr__(self) -> str:
