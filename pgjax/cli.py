@@ -310,9 +310,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     # Everything is parsed and checked before anything is compiled or written.
     _start_processes(args)
-    # matplotlib (the learning curve drawn at the end) loads while the run compiles
-    threading.Thread(target=_load_plotting, daemon=True).start()
     primary = distributed.is_primary()
+    if primary:  # matplotlib (for the learning curve process 0 draws) loads while it compiles
+        threading.Thread(target=_load_plotting, daemon=True).start()
     if args.no_cache:
         import jax
 
