@@ -300,12 +300,20 @@ def _load_plotting() -> None:
         pass
 
 
+def folder_name(text: str) -> str:
+    """``text`` as one folder name: characters other than letters, digits, ``.``, ``_``
+    and ``-`` (the ``/`` of ``brax/ant``) become ``_``."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]", "_", text).strip(".") or "run"
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """``pgjax train``: the flags as a RunSpec, its plan printed, run, and the result printed."""
     from pgjax import distributed
     from pgjax.callbacks import ProgressBar
     from pgjax.planner import plan, run
-    from pgjax.runs import TrainingInterrupted, unique_run_dir
+    from pgjax.runs import AlreadyCompleteError, TrainingInterrupted, unique_run_dir
     from pgjax.trainer import NonFiniteError
 
     # Everything is parsed and checked before anything is compiled or written.
@@ -320,11 +328,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         enable_compile_cache()
     import_modules(args.imports or [])
-    planned = plan(run_spec(args))
+    try:
+        planned = plan(run_spec(args))
+    except AlreadyCompleteError as exc:
+        print(f"pgjax: {exc}", file=sys.stderr)
+        return 0
     spec = planned.spec
     if spec.out is None and spec.resume is None:
-        planned = planned.writing_to(unique_run_dir(
-            "runs", f"{planned.config['env']}-{planned.config['algo']}-seed{spec.seed}"))
+        stem = f"{planned.config['env']}-{planned.config['algo']}-seed{spec.seed}"
+        planned = planned.writing_to(unique_run_dir("runs", folder_name(stem)))
     out = planned.spec.resume or planned.spec.out
     assert out is not None
     verb = "resuming" if spec.resume else "output"
@@ -434,6 +446,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                ("--run", args.run, 0), ("--max-steps", args.max_steps, 1)):
         if value is not None and value < least:
             raise ValueError(f"{flag}={value} must be at least {least}")
+    from pgjax.spec import check_seed
+
+    check_seed(args.seed, 1, "--seed")
     if args.env and args.gymnasium:
         raise ValueError("--env and --gymnasium cannot both be given")
     if args.render and not args.render.endswith(".gif"):
@@ -750,7 +765,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         threefry_choice()  # import pgjax only warned about a bad value
         return int(args.fn(args))
-    except (ValueError, DependencyError) as exc:
+    except (ValueError, DependencyError, OSError) as exc:  # OSError: a disk, a folder
         print(f"pgjax: error: {exc}", file=sys.stderr)
         return 2
 

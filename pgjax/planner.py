@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import shutil
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -39,7 +40,7 @@ from pgjax.envs.core import Environment
 from pgjax.envs.registry import make, registered_envs
 from pgjax.export import export_policy
 from pgjax.sharding import DeviceLayout, device_layout, place_carry
-from pgjax.spec import RUN_KEYS, RunSpec
+from pgjax.spec import RUN_KEYS, SEED_LIMIT, RunSpec, check_seed
 from pgjax.trainer import (
     BatchedTrainer,
     Progress,
@@ -58,6 +59,7 @@ if TYPE_CHECKING:
     from pgjax.runs import MetricLogger
 
 EnvArg = str | tuple[Environment, Any]
+MAX_ITERATIONS = 2**31 - 1  # the trainer's iteration counter is int32
 AlgoArg = str | AlgoSpec
 
 
@@ -117,6 +119,7 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
         learner, shape = _build_search(env_obj, spec, config, loop, name)
     else:
         shape = run_shape(loop, spec.rollout_mode == "episodes", env_obj.max_episode_steps)
+        _check_iterations(shape, settings.get("total_steps"))
         learner = spec.make(env_obj.spec, config, shape)
     if learner.rollout_mode != spec.rollout_mode:
         raise ValueError(f"{name}: the learner's rollout_mode {learner.rollout_mode!r} "
@@ -125,6 +128,15 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     trainer = Trainer(env_obj, env_params, learner, loop, shape, used)
     trainer.check(hparams, num_runs)
     return Built(trainer, hparams, spec, name, env_name, dict(env_options or {}), used)
+
+
+def _check_iterations(shape: RunShape, total_steps: Any) -> None:
+    if shape.num_iterations > MAX_ITERATIONS:
+        per = max(1, shape.num_envs * shape.num_steps)
+        raise ValueError(f"total_steps={total_steps!r} is not allowed: it makes "
+                         f"{shape.num_iterations:,} iterations of {per:,} steps, and a run has "
+                         f"at most {MAX_ITERATIONS:,} (its iteration counter is int32): at "
+                         f"most {MAX_ITERATIONS * per:,} steps here")
 
 
 def _build_search(env: Environment, spec: AlgoSpec, config: Any, loop: Any, name: str
@@ -256,7 +268,7 @@ def resumed_spec(path: str | Path, given: Mapping[str, Any], **options: Any) -> 
     Raises:
         ValueError: not a run folder, or a given value differs from the run's (naming it).
     """
-    from pgjax.runs import read_run_config
+    from pgjax.runs import check_not_complete, read_run_config
     from pgjax.writers import json_safe
 
     config = read_run_config(path)
@@ -280,6 +292,7 @@ def resumed_spec(path: str | Path, given: Mapping[str, Any], **options: Any) -> 
         if json_safe(value) != json_safe(config[key]):
             raise ValueError(f"{where} with {key}={config[key]!r}, not {value!r}: a resumed "
                              "run continues with its own settings")
+    check_not_complete(Path(path))
     if options.get("run_batch") is None:  # (runs folders from before run_batch vmapped all)
         options["run_batch"] = config.get("run_batch", "all")
     recorded = RunSpec.from_config(config, f"resume={str(path)!r}: ", resume=Path(path),
@@ -358,6 +371,7 @@ class Result:
         """
         if int(num_episodes) < 1:
             raise ValueError(f"num_episodes={num_episodes!r} is not allowed: at least 1")
+        check_seed(seed)
         trainer = self.trainer
 
         def one(key: PRNGKey, state: Any) -> Array:
@@ -421,36 +435,59 @@ def make_loggers(spec: RunSpec, out: Path, config: dict[str, Any], num_runs: int
     return made
 
 
-def _resume_point(p: Plan, path: Path) -> tuple[Any, Path]:
-    """The ``Resume`` of the last checkpoint of ``path`` and that checkpoint's folder."""
+def _resume_point(p: Plan, path: Path, notify: Callable[[str], None] | None
+                  ) -> tuple[Any, Path]:
+    """The ``Resume`` of the newest checkpoint of ``path`` that verifies, and that
+    checkpoint's folder; newer ones that do not verify are moved to
+    ``damaged-checkpoints/`` (they would block writing those steps again) and ``notify``
+    is told in one line."""
+    import datetime
+
     from pgjax.distributed import is_primary
-    from pgjax.runs import load_checkpoint, read_run_config
+    from pgjax.runs import (
+        check_checkpoint_settings,
+        is_marked_run,
+        load_checkpoint,
+        read_run_config,
+    )
     from pgjax.trainer import Resume
     from pgjax.writers import write_json
 
     program = p.program
     abstract = jax.eval_shape(program.init, p.key, p.hparams)
-    carry, metrics, meta, step = load_checkpoint(path / "checkpoints", abstract)
-    if is_primary() and read_run_config(path).get("run_batch", "all") != p.config["run_batch"]:
-        write_json(path / "config.json", p.config)  # resumed in other groups (or recorded
-        # before run_batch existed)
-    if is_primary():  # unreadable newer checkpoints would block saving those steps again
-        for skipped in meta.get("skipped_steps", []):
-            shutil.rmtree(path / "checkpoints" / str(skipped), ignore_errors=True)
+    carry, metrics, meta, step = load_checkpoint(path / "checkpoints", abstract,
+                                                 require_manifest=is_marked_run(path))
+    config = read_run_config(path)
+    check_checkpoint_settings(meta, config, f"resume={str(path)!r}")
     if int(meta.get("num_iterations", -1)) != program.num_iterations:
         raise ValueError(f"the checkpoint of {str(path)!r} is of a run of "
                          f"{meta.get('num_iterations')} iterations, not "
                          f"{program.num_iterations}")
+    # Nothing was written before this point.
+    skipped = meta.get("skipped_steps", [])
+    if skipped and notify is not None:
+        notify(f"pgjax: {meta['skipped_why'][0]}; resuming from checkpoint {step}, the "
+               "newest that verifies" + (f" ({len(skipped)} newer ones skipped)"
+                                         if len(skipped) > 1 else ""))
+    if is_primary():
+        if config.get("run_batch", "all") != p.config["run_batch"]:
+            write_json(path / "config.json", p.config)  # resumed in other groups (or
+            # recorded before run_batch existed)
+        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+        for bad in skipped:
+            aside = path / "damaged-checkpoints" / f"{bad}-{stamp}"
+            aside.parent.mkdir(exist_ok=True)
+            (path / "checkpoints" / str(bad)).rename(aside)
     carry = place_carry(program.layout, carry, p.batched)
     point = Resume(carry, step, metrics, int(meta["chunk"]), float(meta.get("elapsed_s", 0.0)))
     return point, path / "checkpoints" / str(step)
 
 
-def _new_folder(p: Plan, notify: Callable[[str], None] | None) -> Path:
-    """The run folder of a new run, prepared (an old run moved aside) and its
-    ``config.json`` written, by process 0 only."""
+def _new_folder(p: Plan, notify: Callable[[str], None] | None) -> tuple[Path, Any]:
+    """The run folder of a new run, taken (locked, an old run moved aside) and its
+    ``config.json`` written, by process 0 only; and its lock (``None`` elsewhere)."""
     from pgjax.distributed import barrier, is_primary, multiprocess
-    from pgjax.runs import check_run_dir, prepare_run_dir
+    from pgjax.runs import check_run_dir, take_run_dir
     from pgjax.writers import write_json
 
     out = p.spec.out
@@ -459,35 +496,91 @@ def _new_folder(p: Plan, notify: Callable[[str], None] | None) -> Path:
         check_run_dir(out, p.spec.overwrite)
         barrier("pgjax train folder checked")
     if not is_primary():  # the other processes compute with it and write nothing
-        return Path(out)
-    path, moved = prepare_run_dir(out, p.spec.overwrite)
-    if moved is not None and notify is not None:
-        notify(f"pgjax: the run that was in {path} is moved to {moved} (removed when this "
-               "run completes)")
-    write_json(path / "config.json", p.config)
-    return path
+        return Path(out), None
+    taken = take_run_dir(out, p.spec.overwrite)
+    if taken.moved is not None and notify is not None:
+        notify(f"pgjax: the run that was in {taken.path} is moved to {taken.moved} (removed "
+               "when this run completes)")
+    try:
+        write_json(taken.path / "config.json", p.config)
+    except BaseException:
+        taken.lock.release()
+        raise
+    return taken.path, taken.lock
+
+
+def _check_room(p: Plan, out: Path) -> None:
+    """Refuse a run whose folder's disk has no room for two checkpoints (the carry and
+    the metrics of every iteration), before anything is written."""
+    carry = jax.eval_shape(p.program.init, p.key, p.hparams)
+    need = sum(int(np.prod(x.shape)) * (8 if jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+                                        else np.dtype(x.dtype).itemsize)
+               for x in jax.tree.leaves(carry))
+    need += p.program.num_iterations * p.num_runs * 4 * 64  # up to 64 float metrics
+    need = 2 * need + (1 << 20)
+    existing = next(q for q in (Path(os.path.abspath(out)), *Path(os.path.abspath(out)).parents)
+                    if q.exists())
+    free = shutil.disk_usage(existing).free
+    if free < need:
+        raise ValueError(f"out={str(out)!r}: its disk has {free / 2**20:.1f} MiB free; the run "
+                         f"needs about {need / 2**20:.1f} MiB for its checkpoints: free some "
+                         "space or choose another disk")
 
 
 def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
                    loggers: Sequence[MetricLogger], notify: Callable[[str], None] | None,
                    second_eval: bool) -> Result:
-    """``run`` with a run folder: files after every chunk, checkpoints, resume."""
+    """``run`` with a run folder: locked for the whole run, files after every chunk,
+    checkpoints, resume."""
     from pgjax.distributed import is_primary
-    from pgjax.runs import InterruptFlag, RunFolder, discard_replaced
+    from pgjax.integrity import FolderLock
+    from pgjax.runs import discard_replaced
+    from pgjax.writers import write_json
+
+    spec = p.spec
+    if spec.resume is not None:
+        path = spec.resume
+        lock = FolderLock(path, f"resume={str(path)!r}") if is_primary() else None
+    else:
+        from pgjax.runs import check_run_dir
+
+        check_run_dir(Path(spec.out or "."), spec.overwrite)  # before asking its disk
+        _check_room(p, Path(spec.out or "."))
+        path, lock = _new_folder(p, notify)
+    try:
+        result = _drive_folder(p, path, callback, loggers, notify)
+        if is_primary():
+            save_run_policies(path, result)
+            result.summary = folder_summary(result, spec, second_eval)
+            write_json(path / "summary.json", result.summary)
+            left = discard_replaced(path)
+            if left is not None and notify is not None:
+                notify(left)
+        return result
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _drive_folder(p: Plan, path: Path, callback: Callable[[Progress], None] | None,
+                  loggers: Sequence[MetricLogger], notify: Callable[[str], None] | None
+                  ) -> Result:
+    """Drive the plan's program with the run folder's hooks (a checkpoint at the end)."""
+    from pgjax.distributed import is_primary
+    from pgjax.runs import InterruptFlag, RunFolder
     from pgjax.trainer import chunk_length
 
     program, spec = p.program, p.spec
     iterations = program.num_iterations
     if spec.resume is not None:
-        path = spec.resume
-        point, last = _resume_point(p, path)
+        point, last = _resume_point(p, path, notify)
         chunk = point.chunk
     else:
-        path, point, last = _new_folder(p, notify), None, None
+        point, last = None, None
         chunk = chunk_length(iterations, spec.num_chunks)
     every = spec.checkpoint_every or max(chunk, iterations // 4)
     meta = {"num_iterations": iterations, "chunk": chunk, "num_runs": p.num_runs,
-            "env": p.config["env"], "algo": p.config["algo"]}
+            "env": p.config["env"], "algo": p.config["algo"], "config": p.config}
     interrupt = InterruptFlag()
     named = make_loggers(spec, path, p.config, p.num_runs) if is_primary() else []
     folder = RunFolder(path, program, p.built.trainer.steps_per_iteration, every,
@@ -498,16 +591,15 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
             out, timing = drive(program, p.key, p.hparams, callback, spec.num_chunks,
                                 chunk=chunk, resume=point, hooks=folder,
                                 stop_on_nonfinite=spec.stop_on_nonfinite)
+    except OSError as exc:  # a full disk, a folder removed under the run
+        raise OSError(f"{exc}; every metric row and checkpoint written before it is kept: "
+                      f"fix the cause and resume with pgjax train --resume {path} "
+                      f"(pgjax.train(resume={str(path)!r}))") from exc
     finally:
         folder.close()
     result = Result(out, timing, p.built, p.hparams, p.config, p.combos, p.num_runs,
                     p.batched)
     result.run_dir = path
-    if is_primary():
-        save_run_policies(path, result)
-        result.summary = folder_summary(result, spec, second_eval)
-        folder.write_summary(result.summary)
-        discard_replaced(path)
     return result
 
 
@@ -521,7 +613,8 @@ def folder_summary(result: Result, spec: RunSpec, second_eval: bool) -> dict[str
     eval_n = int(trainer.config.eval_episodes)
     other = None
     if second_eval and eval_n > 0:
-        other = result.evaluate(eval_n, greedy=not greedy_first, seed=spec.seed + 1)
+        other = result.evaluate(eval_n, greedy=not greedy_first,
+                                seed=(spec.seed + 1) % SEED_LIMIT)
     steps = trainer.num_iterations * trainer.steps_per_iteration
     return complete_summary(result.eval_returns, other, greedy_first, result.combos,
                             spec.num_seeds, result.config["algo"],

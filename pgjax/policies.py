@@ -9,6 +9,10 @@ training code.
     params.npz         every array of the learner state at the end, by its pytree path
     greedy.jaxexport   the greedy policy  obs[B, *obs_shape] -> action[B, *act_shape]
     sample.jaxexport   the sampling policy (key_data[2] uint32, obs[B, ...]) -> action[B, ...]
+    pgjax-manifest.json  the size and SHA-256 of each file above, written last
+
+``load_policy`` verifies every file against the manifest before it reads one, names the
+file that differs, and opens only plain names inside the folder (never a link).
 
 The two ``.jaxexport`` files are ``jax.export`` serialisations (StableHLO with a symbolic
 batch size, for CPU and, where it lowers, CUDA) of exactly what the learner computes when
@@ -29,10 +33,18 @@ import numpy as np
 
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.export import policy_action
+from pgjax.integrity import (
+    IntegrityError,
+    has_manifest,
+    no_links,
+    plain_name,
+    verify_manifest,
+    write_manifest,
+)
 from pgjax.types import Array, Learner, PRNGKey
 from pgjax.writers import json_safe, write_json
 
-POLICY_FORMAT = 1
+POLICY_FORMAT = 2  # 2: with a manifest; 1 (read, unverified): before manifests
 PLATFORMS = ("cpu", "cuda")
 
 
@@ -100,7 +112,12 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
         raise ValueError("this learner was built without an EnvSpec, so its spaces are unknown")
     obs_space, act_space = learner.spec.observation_space, learner.spec.action_space
     folder = Path(path)
+    for part in (folder, *folder.parents[:2]):  # the folder, policy/ and the run folder
+        if part.is_symlink():
+            raise IntegrityError(f"{str(part)!r} is a symbolic link; a policy is saved only "
+                                 "into a real folder: remove it")
     folder.mkdir(parents=True, exist_ok=True)
+    no_links(folder)
     greedy, sample = _act_fns(learner, state)
     from jax import export
 
@@ -134,6 +151,7 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
         **dict(description or {}),
     }
     write_json(folder / "policy.json", info)
+    write_manifest(folder)
     return folder
 
 
@@ -147,6 +165,12 @@ def policy_folder(path: str | Path, run: int = 0) -> Path:
     base = Path(path)
     for candidate in (base, base / "policy" / f"run-{run}", base / f"run-{run}"):
         if (candidate / "policy.json").is_file():
+            for part in (candidate, *candidate.parents):
+                if part == base.parent:
+                    break
+                if part.is_symlink():
+                    raise IntegrityError(f"{str(part)!r} is a symbolic link; a saved policy "
+                                         "is read only from a real folder")
             return candidate
     if (base / "policy").is_dir() or base.name == "policy":
         runs = sorted(p.name for p in (base / "policy" if (base / "policy").is_dir()
@@ -178,14 +202,35 @@ class LoadedPolicy:
 
         self.path = path
         self.greedy = bool(greedy)
-        self.info: dict[str, Any] = json.loads((path / "policy.json").read_text())
-        if self.info.get("format") != POLICY_FORMAT:
-            raise ValueError(f"{str(path)!r} holds a policy of format "
-                             f"{self.info.get('format')!r}; this pgjax reads {POLICY_FORMAT}")
+        verified = has_manifest(path)
+        if verified:
+            verify_manifest(path)
+        else:
+            no_links(path)
+        try:
+            self.info: dict[str, Any] = json.loads((path / "policy.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{str(path / 'policy.json')!r} cannot be read: {exc}") from exc
+        fmt = self.info.get("format") if isinstance(self.info, dict) else None
+        if fmt not in (1, POLICY_FORMAT):
+            raise ValueError(f"{str(path)!r} holds a policy of format {fmt!r}; this pgjax "
+                             f"reads formats 1 and {POLICY_FORMAT}")
+        if fmt == POLICY_FORMAT and not verified:
+            raise IntegrityError(f"{str(path)!r} has no pgjax-manifest.json: the policy was "
+                                 "not saved to the end, or its manifest was removed")
         self.observation_space = self.info["observation_space"]
         self.action_space = self.info["action_space"]
-        name = self.info["files"]["greedy" if greedy else "sample"]
-        self._exported = export.deserialize(bytearray((path / name).read_bytes()))
+        files = self.info.get("files")
+        if not isinstance(files, dict):
+            raise ValueError(f"{str(path / 'policy.json')!r} has no table of files")
+        self._files = {k: plain_name(files.get(k), f"policy.json's files.{k}")
+                       for k in ("greedy", "sample", "params")}
+        program = path / self._files["greedy" if greedy else "sample"]
+        try:
+            self._exported = export.deserialize(bytearray(program.read_bytes()))
+        except Exception as exc:  # a cut-off or damaged program of an unverified policy
+            raise ValueError(f"{str(program)!r} cannot be read as a jax.export program "
+                             f"({type(exc).__name__}: {exc}); save the policy again") from exc
         self._obs_shape = tuple(self.observation_space.get("shape", ()))
         self._obs_dtype = np.dtype(self.observation_space.get(
             "dtype", "int32" if self.observation_space["type"] == "Discrete" else "float32"))
@@ -195,6 +240,11 @@ class LoadedPolicy:
         is_jax = isinstance(obs, jax.Array)  # tracers are jax.Arrays too
         x = obs if is_jax else np.asarray(obs, self._obs_dtype)
         single = x.ndim == len(self._obs_shape)
+        if x.ndim not in (len(self._obs_shape), len(self._obs_shape) + 1) \
+                or tuple(x.shape[x.ndim - len(self._obs_shape):]) != self._obs_shape:
+            raise ValueError(f"obs of shape {tuple(x.shape)} is not allowed: this policy "
+                             f"takes one observation {self._obs_shape} or a batch "
+                             f"[B, {', '.join(map(str, self._obs_shape))}]")
         if single:
             x = x[None]
         if self.greedy:
@@ -211,7 +261,7 @@ class LoadedPolicy:
 
     def params(self) -> dict[str, np.ndarray]:
         """The learner state's arrays by pytree path (from ``params.npz``)."""
-        with np.load(self.path / self.info["files"]["params"]) as data:
+        with np.load(self.path / self._files["params"]) as data:
             return {k: data[k] for k in data.files}
 
     def __repr__(self) -> str:
@@ -255,7 +305,9 @@ def evaluate_policy(policy: LoadedPolicy, env: Any, params: Any = None, *,
         ``[num_episodes]`` undiscounted returns.
     """
     from pgjax.rollout import run_episodes
+    from pgjax.spec import check_seed
 
+    check_seed(seed)
     params = env.default_params if params is None else params
     cut = int(max_steps or env.max_episode_steps or 1000)
 

@@ -40,6 +40,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.distributed import is_primary, multiprocess, to_host
+from pgjax.integrity import (
+    LOCK_FILE,
+    FolderLock,
+    IntegrityError,
+    has_manifest,
+    no_links,
+    plain_name,
+    verify_manifest,
+    write_manifest,
+)
 from pgjax.trainer import (
     BatchedTrainer,
     Chunk,
@@ -124,72 +134,188 @@ def unique_run_dir(root: str | Path, stem: str) -> Path:
     raise FileExistsError(f"could not find a free folder name like {str(base)!r}-N")
 
 
+RUN_MARKER = ".pgjax-run"  # written first into every folder a run takes
+REPLACED = ".replaced"  # in a new run folder: the name of the old run moved aside for it
+# The longest path a checkpoint write adds below a run folder (orbax's temporary step
+# folder, its array store and a data file), with room to spare; ``check_path_fits`` keeps
+# the folder's own path short enough for it.
+CHECKPOINT_PATH_ROOM = 240
+
+
 def holds_run(path: Path) -> bool:
-    """Whether ``path`` holds any file of a run folder."""
-    return path.is_dir() and any((path / name).exists() for name in RUN_FILES)
+    """Whether ``path`` holds any file of a run folder (or pgjax's marker)."""
+    return path.is_dir() and any((path / name).exists() or (path / name).is_symlink()
+                                 for name in (*RUN_FILES, RUN_MARKER))
 
 
-REPLACED = ".replaced"  # in a new run folder: where the run it replaced was moved
+def _contents(path: Path) -> list[str]:
+    """The names in ``path`` besides the lock and a marker being written by the run that
+    is taking the folder right now (its lock then refuses this one)."""
+    def ours(name: str) -> bool:
+        return name == LOCK_FILE or (name.startswith(f".{RUN_MARKER}.") and name.endswith(".tmp"))
+
+    return sorted(p.name for p in path.iterdir() if not ours(p.name))
+
+
+def _listing(names: Sequence[str]) -> str:
+    return ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
+
+
+def check_path_fits(path: Path, what: str) -> None:
+    """Refuse a run folder whose path, or any part of it, is longer than the file system
+    takes once a checkpoint's deepest file is added below it.
+
+    Raises:
+        ValueError: naming the setting, the length and the limit.
+    """
+    full = Path(os.path.abspath(path))
+    name_max, path_max = 255, 4096
+    for parent in full.parents:  # the nearest folder that exists answers for its disk
+        try:
+            if parent.is_dir():
+                name_max = os.pathconf(parent, "PC_NAME_MAX")
+                path_max = os.pathconf(parent, "PC_PATH_MAX")
+                break
+        except (OSError, ValueError):
+            continue
+    for part in full.parts:
+        if len(os.fsencode(part)) > name_max:
+            raise ValueError(f"{what}: the folder name {part[:40]!r}... has "
+                             f"{len(os.fsencode(part))} bytes; this file system allows "
+                             f"{name_max}")
+    room = path_max - CHECKPOINT_PATH_ROOM
+    if len(os.fsencode(str(full))) > room:
+        raise ValueError(f"{what}: the folder's path has {len(os.fsencode(str(full)))} bytes;"
+                         f" its checkpoints need it to have at most {room} (the system's "
+                         f"limit {path_max} less {CHECKPOINT_PATH_ROOM} for the files below "
+                         "it): choose a shorter path")
 
 
 def check_run_dir(path: str | Path, overwrite: bool = False) -> None:
-    """Refuse a folder that a new run cannot take: a file, or a folder that holds a run
-    unless ``overwrite``; nothing is written (every process of a several-process run asks
-    this before process 0 prepares the folder).
+    """Refuse a folder that a new run cannot take, writing nothing (every process of a
+    several-process run asks this before process 0 takes the folder): a file, a path too
+    long for the checkpoints, a folder that holds a run unless ``overwrite``, a folder that
+    holds anything else (even with ``overwrite``: only a folder a pgjax run marked is ever
+    moved aside).
 
     Raises:
-        ValueError: naming the folder and what to do instead.
+        ValueError: naming the folder, what is in it and what to do instead.
     """
     path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"out={str(path)!r} is a file, not a folder")
-    if holds_run(path) and not overwrite:
-        raise ValueError(f"out={str(path)!r} already holds a run; choose another folder, "
-                         "resume it (resume=... / --resume) or pass overwrite=True "
-                         "(--overwrite)")
+    what = f"out={str(path)!r}"
+    check_path_fits(path, what)
+    if path.is_symlink():
+        raise ValueError(f"{what} is a symbolic link: give the real folder")
+    for parent in (path, *path.parents):
+        if parent.exists() or parent.is_symlink():
+            if not parent.is_dir():
+                where = "is a file" if parent == path else f"is inside {str(parent)!r}, a file"
+                raise ValueError(f"{what} {where}, not a folder")
+            break
+    if not path.is_dir():
+        return
+    names = _contents(path)
+    if not names:
+        return
+    if (path / RUN_MARKER).is_file() and not (path / RUN_MARKER).is_symlink():
+        if not overwrite:
+            raise ValueError(f"{what} already holds a run; choose another folder, resume it "
+                             "(resume=... / --resume) or pass overwrite=True (--overwrite)")
+        return
+    kind = "files of a run written before pgjax marked its run folders, or of something " \
+        "else" if holds_run(path) else "files that are not a pgjax run's"
+    raise ValueError(f"{what} is not empty: it holds {kind} ({_listing(names)}); "
+                     f"--overwrite moves aside only a folder a pgjax run marked ({RUN_MARKER})"
+                     ", so move or remove these yourself, or choose another folder")
 
 
-def prepare_run_dir(path: str | Path, overwrite: bool = False) -> tuple[Path, Path | None]:
-    """Make ``path`` ready for a new run, before anything is written.
+class TakenFolder(NamedTuple):
+    """A run folder taken by ``take_run_dir``: its path, where the old run went (or
+    ``None``) and the lock held while the run writes it."""
 
-    A folder that holds a run is refused unless ``overwrite``; then the old run is moved
-    aside to a sibling ``<name>.replaced-<time>`` first (so a new run that is interrupted
-    never sits beside the old one's files), and ``discard_replaced`` removes it once the
-    new run has completed (resumed or not; the new folder's ``.replaced`` file says where
-    it is).
+    path: Path
+    moved: Path | None
+    lock: FolderLock
+
+
+def take_run_dir(path: str | Path, overwrite: bool = False) -> TakenFolder:
+    """Take ``path`` for a new run, before anything else is written: create it, lock it,
+    check it under the lock, move an old run aside when ``overwrite``, and write
+    ``.pgjax-run`` first.
+
+    A run that ``overwrite`` replaces is moved to a sibling ``<name>.replaced-<time>`` (so a
+    new run that is interrupted never sits beside the old one's files) and
+    ``discard_replaced`` removes it once the new run has completed.
 
     Returns:
-        ``(path, moved_to)``; ``moved_to`` is ``None`` when nothing was moved.
+        The ``TakenFolder``; release its ``lock`` when the run ends.
 
     Raises:
-        ValueError: ``path`` holds a run and ``overwrite`` is false, or is a file.
+        ValueError: as ``check_run_dir``, or another run holds the folder
+            (``FolderBusyError``), or it cannot be created or written (naming the reason).
     """
     path = Path(path)
+    what = f"out={str(path)!r}"
     check_run_dir(path, overwrite)
-    moved = None
-    if holds_run(path):
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        moved = path.with_name(f"{path.name}.replaced-{stamp}")
-        try:
-            path.rename(moved)
-        except OSError as exc:
-            raise OSError(f"could not move the old run {str(path)!r} aside: {exc}") from exc
-    path.mkdir(parents=True, exist_ok=True)
-    if moved is not None:
-        (path / REPLACED).write_text(str(moved.resolve()) + "\n")
-    return path, moved
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        lock = FolderLock(path, what)
+    except OSError as exc:
+        raise ValueError(f"{what} cannot be used: {exc.strerror or exc}") from exc  # read-only
+    try:
+        check_run_dir(path, overwrite)  # again under the lock: a run may have just ended
+        moved = None
+        if (path / RUN_MARKER).is_file():
+            stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+            moved = path.with_name(f"{path.name}.replaced-{stamp}")
+            try:
+                path.rename(moved)
+                path.mkdir()
+            except OSError as exc:
+                raise ValueError(f"could not move the old run {str(path)!r} aside: "
+                                 f"{exc.strerror or exc}") from exc
+            old, lock = lock, FolderLock(path, what)
+            old.release()
+        write_json(path / RUN_MARKER, {"pgjax_run": 1, "pid": os.getpid(),
+                                        "created": datetime.datetime.now().isoformat()})
+        if moved is not None:
+            (path / REPLACED).write_text(moved.name + "\n")
+    except BaseException:
+        lock.release()
+        raise
+    return TakenFolder(path, moved, lock)
 
 
-def discard_replaced(path: Path) -> None:
-    """Remove the old run that ``prepare_run_dir`` moved aside for the run in ``path``
-    (called when that run has completed)."""
+def is_marked_run(path: Path) -> bool:
+    """Whether ``path`` is a folder a pgjax run took (it holds ``.pgjax-run``)."""
+    marker = Path(path) / RUN_MARKER
+    return marker.is_file() and not marker.is_symlink()
+
+
+def discard_replaced(path: Path) -> str | None:
+    """Remove the old run that ``take_run_dir`` moved aside for the run in ``path``
+    (called when that run has completed). Only a sibling named ``<name>.replaced-*`` that
+    a pgjax run marked is removed; anything else the marker names is left alone.
+
+    Returns:
+        ``None``, or one line saying what was left alone and why.
+    """
     marker = path / REPLACED
-    if not marker.is_file():
-        return
-    moved = Path(marker.read_text().strip())
-    if moved.name.startswith(f"{path.name}.replaced-") and moved.is_dir():
-        shutil.rmtree(moved, ignore_errors=True)
+    if marker.is_symlink() or not marker.is_file():
+        return None
+    try:
+        name = plain_name(marker.read_text(encoding="utf-8").strip(), f"{marker}'s folder")
+    except (OSError, UnicodeDecodeError, IntegrityError) as exc:
+        marker.unlink()
+        return f"pgjax: {marker} was not used: {exc}"
+    moved = path.parent / name
     marker.unlink()
+    if not name.startswith(f"{path.name}.replaced-") or moved.is_symlink() \
+            or not is_marked_run(moved):
+        return (f"pgjax: {str(moved)!r}, named by {marker.name}, is not the run moved "
+                "aside for this one; it is left alone")
+    shutil.rmtree(moved, ignore_errors=True)
+    return None
 
 
 def append_text(path: Path, text: str) -> None:
@@ -201,13 +327,16 @@ def append_text(path: Path, text: str) -> None:
     """
     size = path.stat().st_size if path.exists() else 0
     try:
-        with open(path, "a", encoding="utf-8", newline="") as f:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT
+                     | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        with os.fdopen(fd, "a", encoding="utf-8", newline="") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
     except BaseException as exc:
-        with contextlib.suppress(OSError), open(path, "r+b") as f:
-            f.truncate(size)
+        if not path.is_symlink():
+            with contextlib.suppress(OSError), open(path, "r+b") as f:
+                f.truncate(size)
         if isinstance(exc, OSError):
             raise OSError(f"could not write {str(path)!r}: {exc}") from exc
         raise
@@ -273,6 +402,7 @@ def save_checkpoint(folder: Path, carry: Any, metrics: Mapping[str, np.ndarray],
         manager.wait_until_finished()
     finally:
         manager.close()
+    write_manifest(folder / str(step), {"iteration": step})  # last: the step is complete
     return folder / str(step)
 
 
@@ -284,22 +414,51 @@ def checkpoint_steps(folder: Path) -> list[int]:
         return []
     steps = []
     for child in folder.iterdir():
-        if child.is_dir() and child.name.isdigit() and (child / "_CHECKPOINT_METADATA").exists() \
+        if child.is_dir() and not child.is_symlink() and child.name.isdigit() \
+                and (child / "_CHECKPOINT_METADATA").exists() \
                 and (child / "meta").exists() and (child / "arrays").exists():
             steps.append(int(child.name))
     return sorted(steps)
 
 
-def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
-                    ) -> tuple[Any, dict[str, np.ndarray], dict[str, Any], int]:
-    """Restore the newest loadable checkpoint (or checkpoint ``step``) into the structure
-    of ``abstract_carry`` (``jax.eval_shape`` of the trainer's ``init``).
+def checkpoint_problem(step_folder: Path, require_manifest: bool) -> str | None:
+    """Why the checkpoint ``step_folder`` cannot be trusted (``None``: it verifies): a
+    file that does not match its manifest, a link, or no manifest where one is required
+    (a run folder pgjax marked writes one for every step; older folders have none)."""
+    if not require_manifest and not has_manifest(step_folder):
+        try:
+            no_links(step_folder)
+        except IntegrityError as exc:
+            return str(exc)
+        return None
+    try:
+        verify_manifest(step_folder)
+    except IntegrityError as exc:
+        return str(exc)
+    return None
 
-    A checkpoint that cannot be read (cut off, damaged) is skipped for the one before it.
+
+def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None,
+                    require_manifest: bool = False
+                    ) -> tuple[Any, dict[str, np.ndarray], dict[str, Any], int]:
+    """Restore the newest checkpoint that verifies and loads (or checkpoint ``step``) into
+    the structure of ``abstract_carry`` (``jax.eval_shape`` of the trainer's ``init``).
+
+    A checkpoint whose files do not match its manifest (damaged, cut off, changed), or
+    that cannot be read, is skipped for the one before it; orbax never reads one that does
+    not verify.
+
+    Args:
+        folder: the ``checkpoints`` folder.
+        abstract_carry: the carry's structure, shapes and dtypes.
+        step: the one checkpoint to load (``None``: the newest that verifies).
+        require_manifest: refuse a checkpoint without a manifest (every checkpoint of a
+            folder pgjax marked has one).
 
     Returns:
         ``(carry, metrics, meta, step)``; ``meta["skipped_steps"]`` lists the newer
-        checkpoints that could not be read.
+        checkpoints that did not verify or load, ``meta["skipped_why"]`` says why, one
+        reason each.
 
     Raises:
         ValueError: no checkpoint can be read, or the checkpoint's carry does not fit this
@@ -311,8 +470,12 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
     if not steps:
         raise ValueError(f"{str(folder)!r} holds no complete checkpoint")
     names, leaves = _flat(abstract_carry)
-    errors = []
+    errors: list[str] = []
     for s in reversed(steps):
+        problem = checkpoint_problem(folder / str(s), require_manifest)
+        if problem is not None:
+            errors.append(f"checkpoint {s}: {problem}")
+            continue
         manager = _manager(folder)
         try:
             meta = manager.restore(s, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta
@@ -328,7 +491,7 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
         except CheckpointMismatchError:
             raise
         except Exception as exc:  # a damaged checkpoint: try the one before
-            errors.append(f"{s}: {type(exc).__name__}: {exc}")
+            errors.append(f"checkpoint {s}: cannot be read ({type(exc).__name__}: {exc})")
             continue
         finally:
             manager.close()
@@ -344,8 +507,10 @@ def load_checkpoint(folder: Path, abstract_carry: Any, step: int | None = None
         carry = jax.tree.unflatten(jax.tree.structure(abstract_carry), out_leaves)
         metrics = {name: np.asarray(arrays[f"metric_{i:04d}"])
                    for i, name in enumerate(meta["metric_names"])}
-        return carry, metrics, {**dict(meta), "skipped_steps": [t for t in steps if t > s]}, s
-    raise ValueError(f"no checkpoint in {str(folder)!r} could be read: " + "; ".join(errors))
+        return carry, metrics, {**dict(meta), "skipped_steps": [t for t in steps if t > s],
+                                "skipped_why": errors}, s
+    raise ValueError(f"no checkpoint in {str(folder)!r} verifies and loads: "
+                     + "; ".join(errors))
 
 
 def _stored_dtype(leaf: Any) -> Any:
@@ -380,33 +545,39 @@ def _check_fits(meta: Mapping[str, Any], names: list[str], leaves: list[Any],
 
 
 class InterruptFlag:
-    """SIGINT while training: the first Ctrl-C asks for a checkpoint at the next chunk
-    boundary, a second one raises ``KeyboardInterrupt`` at once. Installed only in the
-    main thread; elsewhere it is never set."""
+    """SIGINT (Ctrl-C) or SIGTERM (what job schedulers send before they kill a job) while
+    training: the first asks for a checkpoint at the next chunk boundary, a second one
+    raises ``KeyboardInterrupt`` at once. Installed only in the main thread; elsewhere it is
+    never set. A scheduler's grace period (SLURM's ``KillWait``, 30 s by default; Kubernetes'
+    ``terminationGracePeriodSeconds``) must be longer than one chunk for the checkpoint to
+    be written before the final SIGKILL."""
+
+    SIGNALS = ("SIGINT", "SIGTERM")
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous: Any = None
-        self._installed = False
+        self._previous: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print("\npgjax: interrupted: a checkpoint is written at the end of this chunk "
-              "(Ctrl-C again to stop at once)", file=sys.stderr, flush=True)
+        name = "interrupted" if signum == signal.SIGINT else "terminated (SIGTERM)"
+        print(f"\npgjax: {name}: a checkpoint is written at the end of this chunk "
+              "(a second signal stops at once)", file=sys.stderr, flush=True)
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[InterruptFlag]:
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
-            self._installed = True
+            for name in self.SIGNALS:
+                number = getattr(signal, name)
+                self._previous[number] = signal.signal(number, self._handle)
         try:
             yield self
         finally:
-            if self._installed:
-                signal.signal(signal.SIGINT, self._previous)
-                self._installed = False
+            for number, previous in self._previous.items():
+                signal.signal(number, previous)
+            self._previous.clear()
 
 
 # --------------------------------------------------------------------------- the folder
@@ -416,7 +587,7 @@ class RunFolder(DriveHooks):
     """The files of one run, written between compiled chunks (``drive``'s hooks).
 
     Args:
-        path: the run folder (created by ``prepare_run_dir`` or resumed).
+        path: the run folder (taken by ``take_run_dir`` or resumed).
         program: the trainer being driven.
         steps_per_iteration: environment steps per iteration of one run.
         checkpoint_every: iterations between checkpoints (at chunk boundaries); the end of
@@ -645,29 +816,90 @@ def read_config_json(file: Path) -> dict[str, Any]:
     return config
 
 
+class AlreadyCompleteError(ValueError):
+    """``resume`` of a run that has already completed: there is nothing to continue and
+    nothing is changed."""
+
+
+# The top-level entries of a run folder that a resume reads or writes (none may be a link).
+RESUME_ENTRIES = (*RUN_FILES, RUN_MARKER, REPLACED, LOCK_FILE, "learning_curve.png",
+                  "tensorboard", "damaged-checkpoints")
+
+
 def read_run_config(path: str | Path) -> dict[str, Any]:
-    """The ``config.json`` of a run folder to resume.
+    """The ``config.json`` of a run folder to resume, once the folder is checked: no link
+    where a resume reads or writes, a configuration and at least one complete checkpoint.
 
     Raises:
-        ValueError: ``path`` is not a run folder (no folder, no or a broken config.json,
-            no checkpoint).
+        ValueError: ``path`` is not a run folder that can be resumed (naming why).
     """
     folder = Path(path)
+    where = f"resume={str(path)!r}"
+    if folder.is_symlink():
+        raise ValueError(f"{where} is a symbolic link: give the real folder")
     if not folder.is_dir():
-        raise ValueError(f"resume={str(path)!r} is not a run folder: no such folder")
+        raise ValueError(f"{where} is not a run folder: no such folder")
+    try:
+        no_links(folder, RESUME_ENTRIES)
+    except IntegrityError as exc:
+        raise ValueError(f"{where}: {exc}") from exc
     file = folder / "config.json"
     if not file.is_file():
-        raise ValueError(f"resume={str(path)!r} is not a run folder: it has no config.json")
+        raise ValueError(f"{where} is not a run folder: it has no config.json")
     try:
         config = read_config_json(file)
     except ValueError as exc:
-        raise ValueError(f"resume={str(path)!r}: {exc}") from exc
+        raise ValueError(f"{where}: {exc}") from exc
     if not all(k in config for k in ("env", "algo")):
-        raise ValueError(f"resume={str(path)!r}: config.json is not a run's configuration")
-    if not (folder / "checkpoints").is_dir():
-        raise ValueError(f"resume={str(path)!r} has no checkpoints/ folder: it was not "
-                         "written by pgjax.train(out=...) or pgjax train")
+        raise ValueError(f"{where}: config.json is not a run's configuration")
+    if not checkpoint_steps(folder / "checkpoints"):
+        if not (folder / "checkpoints").is_dir() and not is_marked_run(folder):
+            raise ValueError(f"{where} has no checkpoints/ folder: it was not written by "
+                             "pgjax.train(out=...) or pgjax train")
+        raise ValueError(f"{where} holds no complete checkpoint: the run stopped before "
+                         "its first checkpoint was written, so there is nothing to resume; "
+                         "start it again (--out ... --overwrite, or overwrite=True)")
     return config
+
+
+def check_not_complete(path: Path) -> None:
+    """Refuse to resume a run whose ``summary.json`` says it completed.
+
+    Raises:
+        AlreadyCompleteError: saying so (nothing is changed).
+    """
+    status = None
+    if (path / "summary.json").is_file():
+        with contextlib.suppress(ValueError):
+            status = read_config_json(path / "summary.json").get("status")
+    if status == "complete":
+        raise AlreadyCompleteError(f"resume={str(path)!r} is already complete; nothing is "
+                                   f"resumed or changed (evaluate it with pgjax eval {path})")
+
+
+# Settings a resume may change (how the runs are grouped on the devices, not what they do).
+RESUMABLE_CHANGES = ("run_batch",)
+
+
+def check_checkpoint_settings(meta: Mapping[str, Any], config: Mapping[str, Any],
+                              where: str) -> None:
+    """Refuse a resume whose ``config.json`` differs from the settings the checkpoint
+    recorded when it was written (checkpoints from before they recorded them pass).
+
+    Raises:
+        ValueError: naming the setting and both values.
+    """
+    recorded = meta.get("config")
+    if not isinstance(recorded, Mapping):
+        return
+    for key in sorted(set(recorded) | set(config)):
+        if key in RESUMABLE_CHANGES:
+            continue
+        if json_safe(recorded.get(key)) != json_safe(config.get(key)):
+            raise ValueError(f"{where}: config.json has {key}={config.get(key)!r} but the "
+                             f"checkpoint was trained with {key}={recorded.get(key)!r}; a "
+                             "resumed run continues with the settings it was trained with: "
+                             "restore config.json, or train a new run")
 
 
 class RunRecord(NamedTuple):
@@ -706,5 +938,6 @@ def read_run_record(run_dir: str | Path) -> RunRecord:
 
 
 
-__all__ = ["RunFolder", "TrainingInterrupted", "checkpoint_steps", "complete_summary",
-           "load_checkpoint", "prepare_run_dir", "read_run_config", "save_checkpoint"]
+__all__ = ["AlreadyCompleteError", "RunFolder", "TakenFolder", "TrainingInterrupted",
+           "check_checkpoint_settings", "checkpoint_steps", "complete_summary",
+           "load_checkpoint", "read_run_config", "save_checkpoint", "take_run_dir"]

@@ -238,6 +238,9 @@ def check_value(info: SettingInfo, value: Any) -> Any:
         arr = _concrete_numbers(value)
     except _SkipError:
         return value
+    if isinstance(value, int) and not isinstance(value, bool) and arr.dtype == object:
+        raise _fail(info, value, f"an integer{_in(rule)} below 2**63 (this one has "
+                    f"{len(str(abs(value)))} digits)")
     if not np.issubdtype(arr.dtype, np.number):  # booleans, strings, objects
         raise _fail(info, value, f"a number{_in(rule)}")
     if kind == "int":
@@ -251,6 +254,10 @@ def check_value(info: SettingInfo, value: Any) -> Any:
     if np.any(np.isnan(arr.astype(np.float64))):
         raise _fail(info, value, f"a number{_in(rule)}, not NaN")
     a = arr.astype(np.float64)
+    # An open end of a range, "(0, inf)", excludes infinity itself (a bound given as
+    # inf, "[0, inf]", would allow it).
+    if (rule.high is None and np.any(a == np.inf)) or (rule.low is None and np.any(a == -np.inf)):
+        raise _fail(info, value, f"a finite number{_in(rule)}")
     ok = True
     if rule.low is not None:
         ok &= bool(np.all(a > rule.low) if rule.low_open else np.all(a >= rule.low))

@@ -91,6 +91,26 @@ def check_sweep(sweep: Any) -> dict[str, tuple[float, ...]]:
     return {k: tuple(float(x) for x in v) for k, v in sweep.items()}
 
 
+SEED_LIMIT = 2**32  # run keys are jax.random.key of a uint32: seeds below it are exact
+
+
+def check_seed(seed: int, num_seeds: int = 1, name: str = "seed") -> int:
+    """``seed`` when every run's seed ``seed .. seed + num_seeds - 1`` is below ``2**32``
+    (the keys are ``jax.random.key`` of a uint32, so a larger seed would wrap onto a
+    smaller one and two distinct seeds would give the same run).
+
+    Raises:
+        ValueError: naming the seed and the largest allowed.
+    """
+    if not 0 <= int(seed) <= SEED_LIMIT - int(num_seeds):
+        top = SEED_LIMIT - int(num_seeds)
+        raise ValueError(f"{name}={seed} is not allowed: an integer in [0, {top}] "
+                         + (f"(with {num_seeds} seeds the last is seed + {num_seeds - 1}; "
+                            if num_seeds > 1 else "(")
+                         + "each run's key is jax.random.key of a uint32)")
+    return int(seed)
+
+
 def check_count_or_all(name: str, value: Any) -> int | str | None:
     """``devices`` / ``run_batch``: ``None``, ``"all"`` or a positive integer."""
     if value is None or value == "all":
@@ -155,6 +175,7 @@ class RunSpec:
         check_count("env_devices", self.env_devices)
         fix(self, "seed", int(self.seed))
         fix(self, "num_seeds", int(self.num_seeds))
+        check_seed(self.seed, self.num_seeds)
         fix(self, "sweep", check_sweep(self.sweep or None))
         fix(self, "devices", check_count_or_all("devices", self.devices))
         fix(self, "run_batch", check_count_or_all("run_batch", self.run_batch))

@@ -32,10 +32,26 @@ _REGISTRY: dict[str, EnvFactory] = {}
 _DESCRIPTIONS: dict[str, str] = {}
 
 
-def register(name: str, factory: EnvFactory, description: str = "") -> None:
-    """Register ``factory(**kwargs) -> (env, params)`` under ``name`` (replacing any)."""
+def register(name: str, factory: EnvFactory, description: str = "", *,
+             replace: bool = False) -> None:
+    """Register ``factory(**kwargs) -> (env, params)`` under ``name``.
+
+    Args:
+        name: the name ``make`` takes.
+        factory: builds the environment and its params.
+        description: one line for ``pgjax envs`` (default: the factory's docstring).
+        replace: replace an environment already registered under ``name`` (registering
+            the same factory again is always allowed).
+
+    Raises:
+        ValueError: ``name`` is taken and ``replace`` is false.
+    """
     if not isinstance(name, str) or not name:
         raise ValueError(f"register: name={name!r} must be a non-empty string")
+    if name in _REGISTRY and _REGISTRY[name] is not factory and not replace:
+        raise ValueError(f"register: {name!r} is already registered "
+                         f"({_DESCRIPTIONS.get(name) or 'another environment'}); pass "
+                         "replace=True to replace it, or choose another name")
     _REGISTRY[name] = factory
     _DESCRIPTIONS[name] = description or (inspect.getdoc(factory) or "").split("\n")[0]
 
