@@ -105,3 +105,12 @@ def permutations(key: PRNGKey, num: int, n: int) -> Array:
     words = jax.random.bits(key, (num, n), jnp.uint32) & ~index_mask
     words = words | jnp.arange(n, dtype=jnp.uint32)
     return (jnp.sort(words, axis=-1) & index_mask).astype(jnp.int32)
+
+
+def all_finite(tree: Any, nan_only: bool = False) -> Array:
+    """Whether every float leaf of ``tree`` is finite (``nan_only``: holds no NaN), a
+    ``[]`` boolean (true for a tree without float leaves)."""
+    check = (lambda x: ~jnp.isnan(x)) if nan_only else jnp.isfinite
+    leaves = [jnp.all(check(x)) for x in jax.tree.leaves(tree)
+              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)

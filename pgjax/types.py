@@ -130,8 +130,9 @@ class Loop(Protocol):
     ``pgjax.trainer``, ``SearchLoop`` of ``pgjax.search.learner``).
 
     Attributes:
-        nan_only: only NaN counts as non-finite in the method's metrics and state
-            (gradient-free methods keep a fitness of -inf on purpose).
+        nan_only: only NaN counts as non-finite in the method's fitness metrics (names
+            holding ``fitness``: gradient-free methods score a diverged candidate -inf on
+            purpose); every other metric must be finite.
         num_envs: the environments the loop steps per iteration, when it fixes them
             (``None``: the run shape's ``num_envs``).
         splits_envs: whether that batch may be split over devices (``env_devices``).
@@ -148,6 +149,10 @@ class Loop(Protocol):
 
     def rollout_env(self, env: Any) -> Any:
         """The stack the method's rollouts step (the trainer resets it at ``init``)."""
+
+    def state_finite(self, learner_state: Any) -> Any:
+        """Whether one run's learner state is sound (a ``[]`` boolean array): the driver
+        stops the run with ``NonFiniteError`` when it is not."""
 
     def iterate(self, trainer: Any, key: PRNGKey, carry: Any, hparams: Any,
                 env_params: Any) -> tuple[Any, Metrics]:

@@ -33,6 +33,7 @@ from pgjax.distributions import env_action as to_env_action
 from pgjax.envs.core import Environment, EnvSpec
 from pgjax.nets import ACTIVATIONS, GaussianHead, Network, make_policy
 from pgjax.normalize import merge_moments
+from pgjax.ops import all_finite
 from pgjax.rollout import EpisodeReturns, reset_batch, rollout_returns
 from pgjax.search.core import Searcher
 from pgjax.settings import check_fields, setting
@@ -234,6 +235,12 @@ class SearchLoop:
     @property
     def nan_only(self) -> bool:
         return True  # a diverged candidate's fitness is -inf on purpose
+
+    def state_finite(self, learner_state: Any) -> Array:
+        # The candidates (what the policies act with) must be finite; elsewhere a search
+        # keeps infinities on purpose (Nelder-Mead's unscored vertices, a best of -inf),
+        # but never NaN.
+        return all_finite(learner_state.candidates) & all_finite(learner_state, nan_only=True)
 
     @property
     def splits_envs(self) -> bool:

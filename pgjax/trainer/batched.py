@@ -108,6 +108,7 @@ class BatchedTrainer:
         self.time_axis = 0 if self.num_runs == 1 else 1
         self.layout = layout = trainer.layout
         self.nan_only = trainer.nan_only
+        self.state_finite = trainer.state_finite
         run_devices = layout.runs if layout is not None else 1
         if self.num_runs % run_devices:
             raise ValueError(f"the runs axis has {run_devices} devices but there are "

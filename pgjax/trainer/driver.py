@@ -93,6 +93,11 @@ class NonFinite(NamedTuple):
     run: int
 
 
+class TraceFailedError(TypeError, ValueError):
+    """The compiled training loop could not be traced (usually an environment whose step
+    changes a shape or dtype); the message points to ``pgjax.check_env``."""
+
+
 class NonFiniteError(FloatingPointError):
     """Training stopped because a loss or a parameter became NaN or infinite.
 
@@ -146,13 +151,6 @@ class DriveHooks:
         return None
 
 
-def _all_finite(tree: Any, nan_only: bool = False) -> Array:
-    check = (lambda x: ~jnp.isnan(x)) if nan_only else jnp.isfinite
-    leaves = [jnp.all(check(x)) for x in jax.tree.leaves(tree)
-              if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
-
-
 def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, start: int,
                      time_axis: int, nan_only: bool = False) -> NonFinite | None:
     """The first non-finite learner metric of a chunk (iteration-wise, then by name), or
@@ -164,7 +162,8 @@ def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, s
         state_finite: ``[]`` or ``[runs]`` booleans, the learner state finite per run.
         start: iterations done before the chunk.
         time_axis: the iteration axis of ``metrics`` (0 or 1).
-        nan_only: only NaN counts (gradient-free methods keep -inf fitness on purpose).
+        nan_only: only NaN counts in fitness metrics (names holding ``fitness``:
+            gradient-free methods score a diverged candidate -inf on purpose).
     """
     first: NonFinite | None = None
     for name in sorted(metrics):
@@ -173,7 +172,7 @@ def nonfinite_report(metrics: dict[str, np.ndarray], state_finite: np.ndarray, s
         values = np.asarray(metrics[name])
         if not np.issubdtype(values.dtype, np.inexact):
             continue
-        bad = np.isnan(values) if nan_only else ~np.isfinite(values)
+        bad = np.isnan(values) if nan_only and "fitness" in name else ~np.isfinite(values)
         if not bad.any():
             continue
         runs_first = np.moveaxis(bad, time_axis, -1).reshape(-1, bad.shape[time_axis])
@@ -339,14 +338,22 @@ def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams
                            jax.tree.unflatten(hparams_def, h), chunk, start=i0, limit=limit)
         return jax.tree.leaves(c), m
 
-    compiled = jax.jit(run_flat).lower(leaves, hparams_leaves,
-                                       jnp.zeros((), jnp.int32)).compile()
+    try:
+        lowered = jax.jit(run_flat).lower(leaves, hparams_leaves, jnp.zeros((), jnp.int32))
+    except TypeError as exc:  # most often an environment whose step changes a shape
+        inner = program.trainer if isinstance(program, BatchedTrainer) else program
+        name = getattr(inner.env, "name", "the environment")
+        raise TraceFailedError(f"the training loop on {name} does not trace: "
+                        f"{str(exc).splitlines()[0]}; for an environment of your own, "
+                        "pgjax.check_env(env, params) says what is wrong with it (a step "
+                        "that changes a shape or dtype, a reset and a step that disagree)"
+                        ) from exc
+    compiled = lowered.compile()
     # On a mesh the partitioner may lay the carry out otherwise than it came in: every
     # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
     sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
-    nan_only = program.nan_only
     return _CompiledChunk(compiled, carry_def, compiled.input_shardings[0][0], sharded,
-                          jax.jit(lambda c: _finite_per_run(program, c, nan_only)))
+                          jax.jit(lambda c: _finite_per_run(program, c)))
 
 
 def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
@@ -359,12 +366,12 @@ def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
     return float(np.sum(np.take(steps, -1, axis=time_axis)))
 
 
-def _finite_per_run(program: Trainer | BatchedTrainer, carry: TrainCarry, nan_only: bool
-                    ) -> Array:
-    """Whether each run's learner state is finite: ``[]`` for one run, ``[runs]``."""
+def _finite_per_run(program: Trainer | BatchedTrainer, carry: TrainCarry) -> Array:
+    """Whether each run's learner state is sound (its loop's ``state_finite``): ``[]`` for
+    one run, ``[runs]``."""
+    check = program.state_finite
     if isinstance(program, BatchedTrainer) and program.num_runs > 1:
-        return jax.vmap(lambda s: _all_finite(s, nan_only))(  # type: ignore[no-any-return]
-            carry.learner_state)
-    return _all_finite(carry.learner_state, nan_only)
+        return jax.vmap(check)(carry.learner_state)  # type: ignore[no-any-return]
+    return check(carry.learner_state)  # type: ignore[no-any-return]
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from pgjax.envs.core import Environment
 from pgjax.envs.spaces import Discrete
-from pgjax.ops import masked_mean
+from pgjax.ops import all_finite, masked_mean
 from pgjax.rollout import (
     RolloutCarry,
     reset_batch,
@@ -136,6 +136,9 @@ class GradientLoop:
     def splits_envs(self) -> bool:
         return True
 
+    def state_finite(self, learner_state: Any) -> Array:
+        return all_finite(learner_state)  # parameters, optimiser state, statistics
+
     def rollout_env(self, env: Environment) -> Environment:
         # whole episodes need no automatic reset
         return training_env(env, episode_mode=self.episode_mode)
@@ -210,6 +213,7 @@ class Trainer:
                              f"loop; the trainer's are {', '.join(GRADIENT_LOOPS)}")
         self.loop: Loop = learner.loop or GRADIENT_LOOPS[learner.rollout_mode]
         self.nan_only = self.loop.nan_only
+        self.state_finite = self.loop.state_finite
         self.num_envs = int(shape.num_envs)
         self.num_steps = int(shape.num_steps)
         self.num_iterations = int(shape.num_iterations)
