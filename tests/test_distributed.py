@@ -64,6 +64,39 @@ def test_two_processes_resume_the_checkpoint_of_one(one_process: Path, tmp_path:
     assert (cut / "metrics.jsonl").read_bytes() == (one / "metrics.jsonl").read_bytes()
 
 
+@pytest.mark.slow  # two more processes (about 25 s)
+def test_sigterm_to_one_process_stops_both_at_a_checkpoint(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    # a pause after each chunk (a module given to --import): the signal comes mid-run
+    (tmp_path / "slow_chunks.py").write_text(
+        "import time, pgjax.runs as r\nchunk = r.RunFolder.chunk\n"
+        "def slow(self, c):\n    chunk(self, c)\n    time.sleep(1.0)\n"
+        "r.RunFolder.chunk = slow\n")
+    out, port = tmp_path / "run", _free_port()
+    flags = [*FLAGS, "--steps", str(8 * 4 * 32), "--import", "slow_chunks", "--out", str(out)]
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "pgjax.cli", "train", *flags, "--coordinator",
+         f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)],
+        env=_env(PYTHONPATH=str(tmp_path)), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True) for i in range(2)]
+    try:
+        deadline = time.monotonic() + 900
+        while time.monotonic() < deadline and not ((out / "progress.jsonl").exists() and (
+                out / "progress.jsonl").read_text().count("\n") >= 1):
+            time.sleep(0.05)
+        procs[1].send_signal(signal.SIGTERM)  # the scheduler stops one host
+        outs = [p.communicate(timeout=300) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [130, 130], [e[-2000:] for _, e in outs]
+    assert "SIGTERM" in outs[1][1]
+    summary = (out / "summary.json").read_text()
+    assert '"interrupted"' in summary and (out / "checkpoints").is_dir()
+
+
 def _two_processes(args: list[str], port: int) -> list[tuple[str, str]]:
     procs = [subprocess.Popen(
         [sys.executable, "-m", "pgjax.cli", "train", *args, "--coordinator",
