@@ -132,15 +132,21 @@ def has_manifest(folder: Path) -> bool:
     return file.is_file() and not file.is_symlink()
 
 
-def verify_manifest(folder: Path) -> dict[str, Any]:
+def verify_manifest(folder: Path, strict: bool = True) -> dict[str, Any]:
     """Check every file below ``folder`` against its manifest.
+
+    Args:
+        folder: the folder.
+        strict: refuse files the manifest does not record (a checkpoint); ``False``
+            tolerates them (a saved policy's folder, where ``pgjax eval`` writes its
+            ``eval.json``): they are never read as part of it.
 
     Returns:
         The manifest.
 
     Raises:
-        IntegrityError: no (readable) manifest, a link, a file missing, added, of another
-            size or with another checksum, naming the file.
+        IntegrityError: no (readable) manifest, a link, a file missing, added (when
+            ``strict``), of another size or with another checksum, naming the file.
     """
     folder = Path(folder)
     no_links(folder)
@@ -160,6 +166,8 @@ def verify_manifest(folder: Path) -> dict[str, Any]:
         if rel not in present:
             raise IntegrityError(f"{str(file)!r} is missing (its manifest records it)")
         if rel not in recorded:
+            if not strict:
+                continue
             raise IntegrityError(f"{str(file)!r} was not written with this folder (its "
                                  "manifest does not record it)")
         entry = recorded[rel]
@@ -173,6 +181,18 @@ def verify_manifest(folder: Path) -> dict[str, Any]:
                                  f"{MANIFEST}: it was damaged or changed after it was "
                                  "written")
     return dict(manifest)
+
+
+def _lock_now(fd: int) -> None:
+    """An exclusive lock on the open file ``fd``, or ``OSError`` (EWOULDBLOCK) at once."""
+    try:
+        import fcntl
+    except ImportError:  # Windows: a byte-range lock of the first byte
+        import msvcrt
+
+        msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)  # type: ignore[attr-defined]
+        return
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
 class FolderBusyError(ValueError):
@@ -193,8 +213,6 @@ class FolderLock:
     """
 
     def __init__(self, folder: Path, what: str):
-        import fcntl
-
         self.folder = Path(folder)
         file = self.folder / LOCK_FILE
         if file.is_symlink():
@@ -206,7 +224,7 @@ class FolderLock:
             raise OSError(f"cannot write in {str(self.folder)!r}: "
                           f"{exc.strerror or exc}") from exc
         try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _lock_now(self._fd)
         except OSError as exc:
             holder = ""
             with contextlib.suppress(OSError, ValueError):

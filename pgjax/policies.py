@@ -204,7 +204,7 @@ class LoadedPolicy:
         self.greedy = bool(greedy)
         verified = has_manifest(path)
         if verified:
-            verify_manifest(path)
+            verify_manifest(path, strict=False)  # pgjax eval may add its eval.json
         else:
             no_links(path)
         try:

@@ -263,6 +263,10 @@ def test_a_bit_flip_anywhere_in_a_saved_policy_is_found_and_named(
             pgjax.load_policy(run_dir)
         assert main(["eval", str(run_dir), "--episodes", "1"]) == 2
         assert name in capsys.readouterr().err
+    run_dir = _copy(src, tmp_path / "evaluated")  # pgjax eval of the policy folder itself
+    assert main(["eval", str(run_dir / "policy" / "run-0"), "--episodes", "1"]) == 0
+    assert (run_dir / "policy" / "run-0" / "eval.json").is_file()
+    pgjax.load_policy(run_dir)  # a file added beside a policy is never read as part of it
     run_dir = _copy(src, tmp_path / "cut")  # a truncated program: named, no struct.error
     program = run_dir / "policy" / "run-0" / "greedy.jaxexport"
     program.write_bytes(program.read_bytes()[:100])
@@ -470,6 +474,19 @@ def test_settings_and_names_give_their_messages() -> None:
         pgjax.train("CartPole-v1", "ppo", sweep={"learning_rate": 1e-3})
     with pytest.raises(ValueError, match="'CartPole-v1' is already registered"):
         pgjax.register("CartPole-v1", pgjax.env_factory(ShortCorridor))
+
+
+def test_an_environment_that_changes_a_shape_points_to_check_env() -> None:
+    from test_envs import _Misbehaving
+
+    class Promoting(_Misbehaving):
+        def step_env(self, key: Any, state: Any, action: Any, params: Any) -> Any:
+            state, ts = super().step_env(key, state, action, params)
+            return state.astype(np.float32), ts
+
+    with pytest.raises(ValueError, match=r"the training loop on Misbehaving does not trace "
+                                         r"\(scan body .* pgjax.check_env\(env, params\)"):
+        pgjax.train((Promoting(), None), "reinforce", total_steps=64, num_envs=2, num_steps=8)
 
 
 def test_a_loaded_policy_names_the_shape_it_takes(finished: tuple[pgjax.Result, Path]) -> None:

@@ -343,8 +343,10 @@ def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams
     except TypeError as exc:  # most often an environment whose step changes a shape
         inner = program.trainer if isinstance(program, BatchedTrainer) else program
         name = getattr(inner.env, "name", "the environment")
-        raise TraceFailedError(f"the training loop on {name} does not trace: "
-                        f"{str(exc).splitlines()[0]}; for an environment of your own, "
+        text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        raise TraceFailedError(f"the training loop on {name} does not trace ("
+                        f"{text[:300]}{'...' if len(text) > 300 else ''}); for an "
+                        "environment of your own, "
                         "pgjax.check_env(env, params) says what is wrong with it (a step "
                         "that changes a shape or dtype, a reset and a step that disagree)"
                         ) from exc
