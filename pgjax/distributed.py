@@ -73,13 +73,24 @@ def initialize(coordinator: str, num_processes: int, process_id: int) -> None:
                                process_id=process_id)
 
 
+def joined() -> bool:
+    """Whether this process joined others through ``jax.distributed`` (asked without
+    starting JAX's backend, so that ``plan`` can still choose the CPU device count)."""
+    try:
+        from jax._src import distributed
+
+        return distributed.global_state.client is not None
+    except (ImportError, AttributeError):
+        return jax.process_count() > 1
+
+
 def is_primary() -> bool:
     """Whether this is process 0, the one that writes files and shows progress."""
-    return jax.process_index() == 0
+    return not joined() or jax.process_index() == 0
 
 
 def multiprocess() -> bool:
-    return jax.process_count() > 1
+    return joined() and jax.process_count() > 1
 
 
 def barrier(name: str = "pgjax") -> None:

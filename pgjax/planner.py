@@ -41,6 +41,7 @@ from pgjax.envs.registry import make, registered_envs
 from pgjax.export import export_policy
 from pgjax.sharding import DeviceLayout, device_layout, place_carry
 from pgjax.spec import RUN_KEYS, SEED_LIMIT, RunSpec, check_seed
+from pgjax.startup import default_run_devices
 from pgjax.trainer import (
     BatchedTrainer,
     Progress,
@@ -207,8 +208,13 @@ class Plan:
         iterations of 4 envs x 128 steps = 500,224 steps per run"``."""
         trainer = self.built.trainer
         shape = trainer.loop.describe(trainer)
+        layout = self.layout
+        where = "" if layout is None else (
+            f", on {layout.runs * layout.envs} devices" + (
+                " (one per core; PGJAX_HOST_DEVICES=off for one)"
+                if self.spec.devices is None else ""))
         return (f"{self.config['algo']} on {self.config['env']}, {len(self.combos)} "
-                f"configuration(s) x {self.spec.num_seeds} seed(s), {shape}")
+                f"configuration(s) x {self.spec.num_seeds} seed(s), {shape}{where}")
 
 
 def plan(spec: RunSpec) -> Plan:
@@ -218,8 +224,11 @@ def plan(spec: RunSpec) -> Plan:
         ValueError: for any bad setting, device layout or ``run_batch``.
     """
     num_runs = spec.num_runs
+    devices = spec.devices
+    if devices is None and spec.env_devices == 1:  # before anything starts JAX's backend
+        devices = default_run_devices(num_runs, spec.run_batch)
     built = build(spec.env, spec.algo, spec.env_options, num_runs, **spec.settings)
-    layout = device_layout(spec.devices, spec.env_devices, num_runs=num_runs,
+    layout = device_layout(devices, spec.env_devices, num_runs=num_runs,
                            num_envs=built.trainer.num_envs if built.trainer.loop.splits_envs
                            else None)
     trainer = built.trainer.on_devices(layout)

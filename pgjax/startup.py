@@ -17,6 +17,18 @@ programs lowered after the import.
 Opt out with ``PGJAX_THREEFRY=rolled`` in the environment (``unrolled``, the default, keeps
 it); if a JAX release moves the pieces this uses, nothing is changed and ``threefry_lowering``
 says ``"rolled"``.
+
+**Every core for many runs.** One XLA CPU device keeps about one core busy. When a call
+has several runs (seeds x configurations), nobody chose the devices (``devices=``,
+``--devices``, ``XLA_FLAGS=--xla_force_host_platform_device_count``) and JAX's backend has not
+started yet, ``plan`` asks XLA for one host device per usable core
+(``host_device_request``) and spreads the runs over them (``default_run_devices``): the
+largest count that divides the runs. Results are bitwise those of one device wherever
+the vmapped group of runs gives the same bits as the whole batch (it does for the PPO and
+REINFORCE CartPole runs tested). ``PGJAX_HOST_DEVICES=off`` (or ``1``) keeps one device,
+``PGJAX_HOST_DEVICES=N`` asks for N; a backend already started (by JAX code run before the
+first plan) is reported once and used as it is. Several processes (``jax.distributed``) are
+left alone. A single run never changes anything.
 """
 
 from __future__ import annotations
@@ -27,7 +39,10 @@ import warnings
 THREEFRY_ENV = "PGJAX_THREEFRY"
 THREEFRY_CHOICES = ("unrolled", "rolled")
 
-_state = {"threefry": "rolled"}
+HOST_DEVICES_ENV = "PGJAX_HOST_DEVICES"
+HOST_FLAG = "--xla_force_host_platform_device_count"
+
+_state = {"threefry": "rolled", "host_devices": "", "told": ""}
 
 
 def threefry_choice(environ: dict[str, str] | None = None) -> str:
@@ -76,3 +91,84 @@ def configure() -> None:
         return
     if choice == "unrolled":
         use_unrolled_threefry()
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask, else ``os.cpu_count``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def host_device_request(environ: dict[str, str], num_runs: int, started: bool,
+                        cores: int) -> tuple[int | None, str | None]:
+    """What ``plan`` asks of XLA for ``num_runs`` runs: ``(host devices to ask for, or
+    None; a line to tell the user, or None)``; a pure function of its arguments.
+
+    Nothing is asked for one run, when ``$PGJAX_HOST_DEVICES`` is ``off`` or ``1``, when
+    ``$XLA_FLAGS`` already sets the host device count, or on a one-core machine; a
+    backend that has started cannot change (the line says so).
+
+    Raises:
+        ValueError: ``$PGJAX_HOST_DEVICES`` is not ``auto``, ``off`` or a positive integer.
+    """
+    value = environ.get(HOST_DEVICES_ENV, "auto").strip().lower() or "auto"
+    if value not in ("auto", "off") and not (value.isdigit() and int(value) >= 1):
+        raise ValueError(f"{HOST_DEVICES_ENV}={environ.get(HOST_DEVICES_ENV)!r} is not "
+                         "allowed: auto, off or a positive integer")
+    want = cores if value == "auto" else 1 if value == "off" else int(value)
+    if num_runs <= 1 or want <= 1 or HOST_FLAG.lstrip("-") in environ.get("XLA_FLAGS", ""):
+        return None, None
+    if started:
+        return None, (f"pgjax: JAX's backend started before pgjax could ask for {want} CPU "
+                      f"devices, so these {num_runs} runs use the devices it has; plan (or "
+                      f"pgjax.train) first, or set XLA_FLAGS={HOST_FLAG}={want}, to use every "
+                      "core")
+    return want, None
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return True  # unknown: ask nothing of XLA
+
+
+def default_run_devices(num_runs: int, run_batch: int | str | None = None) -> int | None:
+    """The devices ``plan`` spreads ``num_runs`` runs over when none were chosen: on the
+    CPU, the largest count of this process's devices that divides the runs, after asking
+    XLA for one host device per core when its backend has not started (see the module's
+    docstring); ``None`` (one device) for one run, several processes or another platform.
+    A ``run_batch`` given as a number must divide each device's runs, so it limits the
+    count.
+
+    Raises:
+        ValueError: a bad ``$PGJAX_HOST_DEVICES``.
+    """
+    from pgjax.distributed import joined
+
+    if num_runs <= 1 or joined():
+        return None
+    want, line = host_device_request(dict(os.environ), num_runs, _backend_started(),
+                                     usable_cores())
+    if want is not None:
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} {HOST_FLAG}={want}".strip()
+        _state["host_devices"] = str(want)
+    elif line is not None and not _state["told"]:
+        _state["told"] = line
+        warnings.warn(line, stacklevel=3)
+    if not _state["host_devices"]:  # only the devices pgjax asked for: a count the user
+        return None  # forced with XLA_FLAGS is used when they ask for it (devices=)
+    import jax
+
+    if jax.default_backend() != "cpu":
+        return None
+    count = len(jax.devices())
+    group = run_batch if isinstance(run_batch, int) and not isinstance(run_batch, bool) else 1
+    best = max(d for d in range(1, count + 1)
+               if num_runs % d == 0 and (num_runs // d) % max(1, group) == 0)
+    return best if best > 1 else None

@@ -76,3 +76,79 @@ def test_a_bad_choice_is_refused_naming_the_variable(capsys: pytest.CaptureFixtu
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["pgjax: error: PGJAX_THREEFRY='fast' is not allowed: one of unrolled, "
                    "rolled"]
+
+
+# --------------------------------------------------------------------------- every core
+
+
+@pytest.mark.parametrize("environ, runs, started, cores, expected", [
+    ({}, 8, False, 2, (2, None)),                                   # nothing set: every core
+    ({}, 1, False, 2, (None, None)),                                # one run: nothing changes
+    ({}, 8, False, 1, (None, None)),                                # one core
+    ({"XLA_FLAGS": "--xla_force_host_platform_device_count=1"}, 8, False, 2, (None, None)),
+    ({"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}, 8, False, 4, (4, None)),
+    ({"PGJAX_HOST_DEVICES": "off"}, 8, False, 2, (None, None)),     # the opt-out
+    ({"PGJAX_HOST_DEVICES": "1"}, 8, False, 2, (None, None)),
+    ({"PGJAX_HOST_DEVICES": "4"}, 8, False, 2, (4, None)),
+])
+def test_the_host_device_count_is_asked_for_only_when_nothing_was_set(
+        environ: dict[str, str], runs: int, started: bool, cores: int,
+        expected: tuple[int | None, str | None]) -> None:
+    assert startup.host_device_request(environ, runs, started, cores) == expected
+
+
+def test_a_started_backend_is_reported_and_a_bad_request_refused() -> None:
+    want, line = startup.host_device_request({}, 8, True, 2)
+    assert want is None and line is not None and "backend started before pgjax" in line
+    with pytest.raises(ValueError, match="PGJAX_HOST_DEVICES='many' is not allowed"):
+        startup.host_device_request({"PGJAX_HOST_DEVICES": "many"}, 8, False, 2)
+
+
+SPREAD = """
+import json, warnings, numpy as np, jax, pgjax
+kw = dict(num_seeds=8, total_steps=2 * 4 * 64 * 8, num_envs=4, num_steps=64, num_minibatches=2,
+          num_epochs=2, eval_episodes=2)
+a = pgjax.train("CartPole-v1", "ppo", **kw)
+b = pgjax.train("CartPole-v1", "ppo", devices=1, **kw)
+same = all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)))
+print(json.dumps({"devices": jax.device_count(), "run_batch": a.config["run_batch"],
+                  "same": same}))
+"""
+
+STARTED = """
+import json, warnings, jax, pgjax
+from pgjax.planner import plan
+from pgjax.spec import RunSpec
+jax.devices()  # the user's own JAX code starts the backend first
+with warnings.catch_warnings(record=True) as seen:
+    warnings.simplefilter("always")
+    p = plan(RunSpec(num_seeds=2))
+    plan(RunSpec(num_seeds=4))
+print(json.dumps({"devices": jax.device_count(), "layout": p.layout is None,
+                  "told": [str(w.message) for w in seen if "backend started" in str(w.message)]}))
+"""
+
+
+def _fresh(code: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "PGJAX_HOST_DEVICES")}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+@pytest.mark.skipif(startup.usable_cores() < 2, reason="one core: one device either way")
+def test_many_runs_use_every_core_by_default_bitwise_as_one_device() -> None:
+    out = _fresh(SPREAD)
+    assert out["devices"] == startup.usable_cores()
+    assert out["same"] is True
+    import math
+
+    splits = [d for d in range(1, min(out["devices"], 8) + 1) if 8 % d == 0]
+    assert out["run_batch"] == 8 // math.lcm(*splits)  # the groups every split computes
+
+
+def test_a_backend_started_first_is_reported_once_and_used() -> None:
+    out = _fresh(STARTED)
+    assert out["devices"] == 1 and out["layout"] is True
+    assert len(out["told"]) == (1 if startup.usable_cores() > 1 else 0)
