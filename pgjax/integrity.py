@@ -25,6 +25,7 @@ import errno
 import hashlib
 import json
 import os
+import stat
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,7 @@ def plain_name(value: Any, what: str) -> str:
     Raises:
         IntegrityError: naming ``what`` and the value.
     """
-    seps = {s for s in (os.sep, os.altsep, "/", "\\") if s}
+    seps = {s for s in (os.sep, os.altsep, "/", "\\", ":") if s}  # ":": C:x on Windows
     if not isinstance(value, str) or value in ("", ".", "..") or "\0" in value \
             or any(s in value for s in seps):
         raise IntegrityError(f"{what}={value!r} is not allowed: a plain file name inside "
@@ -88,7 +89,10 @@ def no_links(root: Path, names: Iterable[str] | None = None) -> None:
 def file_digest(path: Path) -> str:
     """The SHA-256 of the regular file ``path`` (opened without following a link)."""
     h = hashlib.sha256()
-    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or a device would block or lie
+        os.close(fd)
+        raise IntegrityError(f"{str(path)!r} is not a regular file")
     with os.fdopen(fd, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
@@ -223,12 +227,19 @@ class FolderLock:
         except OSError as exc:
             raise OSError(f"cannot write in {str(self.folder)!r}: "
                           f"{exc.strerror or exc}") from exc
+        info = os.fstat(self._fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            os.close(self._fd)
+            self._fd = None
+            raise IntegrityError(f"{str(file)!r} is not a plain file of its own (a hard link, "
+                                 "a FIFO or a device); remove it")
         try:
             _lock_now(self._fd)
         except OSError as exc:
             holder = ""
             with contextlib.suppress(OSError, ValueError):
-                holder = os.pread(self._fd, 64, 0).decode().strip()
+                os.lseek(self._fd, 0, os.SEEK_SET)
+                holder = os.read(self._fd, 64).decode().strip()
             os.close(self._fd)
             self._fd = None
             if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
@@ -240,7 +251,8 @@ class FolderLock:
             raise
         with contextlib.suppress(OSError):
             os.ftruncate(self._fd, 0)
-            os.pwrite(self._fd, f"{os.getpid()}\n".encode(), 0)
+            os.lseek(self._fd, 0, os.SEEK_SET)
+            os.write(self._fd, f"{os.getpid()}\n".encode())
 
     def release(self) -> None:
         """Free the lock (idempotent)."""

@@ -492,10 +492,12 @@ def _resume_point(p: Plan, path: Path, notify: Callable[[str], None] | None
     return point, path / "checkpoints" / str(step)
 
 
-def _new_folder(p: Plan, notify: Callable[[str], None] | None) -> tuple[Path, Any]:
+def _new_folder(p: Plan, notify: Callable[[str], None] | None
+                ) -> tuple[Path, Any, Path | None]:
     """The run folder of a new run, taken (locked, an old run moved aside) and its
-    ``config.json`` written, by process 0 only; and its lock (``None`` elsewhere)."""
-    from pgjax.distributed import barrier, is_primary, multiprocess
+    ``config.json`` written, by process 0 only; its lock and where the old run went
+    (``None`` elsewhere)."""
+    from pgjax.distributed import barrier, multiprocess
     from pgjax.runs import check_run_dir, take_run_dir
     from pgjax.writers import write_json
 
@@ -504,18 +506,47 @@ def _new_folder(p: Plan, notify: Callable[[str], None] | None) -> tuple[Path, An
     if multiprocess():  # every process refuses a taken folder alike, before any writes
         check_run_dir(out, p.spec.overwrite)
         barrier("pgjax train folder checked")
-    if not is_primary():  # the other processes compute with it and write nothing
-        return Path(out), None
-    taken = take_run_dir(out, p.spec.overwrite)
+    def take() -> Any:
+        taken = take_run_dir(out, p.spec.overwrite)
+        try:
+            write_json(taken.path / "config.json", p.config)
+        except BaseException:
+            taken.lock.release()
+            raise
+        return taken
+
+    taken = _on_primary(take)  # the other processes compute with it and write nothing
+    if taken is None:
+        return Path(out), None, None
     if taken.moved is not None and notify is not None:
         notify(f"pgjax: the run that was in {taken.path} is moved to {taken.moved} (removed "
                "when this run completes)")
-    try:
-        write_json(taken.path / "config.json", p.config)
-    except BaseException:
-        taken.lock.release()
-        raise
-    return taken.path, taken.lock
+    return taken.path, taken.lock, taken.moved
+
+
+def _on_primary(fn: Callable[[], Any]) -> Any:
+    """``fn()`` on process 0 only (``None`` elsewhere); with several processes each learns
+    whether it succeeded, so a refusal stops all of them alike instead of leaving the
+    others waiting in a collective."""
+    from pgjax.distributed import is_primary, multiprocess
+
+    if not multiprocess():
+        return fn()
+    from jax.experimental import multihost_utils
+
+    out, failure = None, None
+    if is_primary():
+        try:
+            out = fn()
+        except Exception as exc:  # noqa: BLE001 (re-raised below, after telling the others)
+            failure = exc
+    ok = multihost_utils.process_allgather(np.int32(failure is None))
+    if failure is not None:
+        raise failure
+    if not bool(np.all(ok)):
+        raise ValueError("process 0 could not take the run folder (its message says why); "
+                         "this process stops with it")
+    return out
 
 
 def _check_room(p: Plan, out: Path) -> None:
@@ -549,20 +580,32 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
     spec = p.spec
     if spec.resume is not None:
         path = spec.resume
-        lock = FolderLock(path, f"resume={str(path)!r}") if is_primary() else None
+
+        def lock_resumed() -> FolderLock:
+            from pgjax.runs import check_not_complete
+
+            held = FolderLock(path, f"resume={str(path)!r}")
+            try:
+                check_not_complete(path)  # again under the lock: it may have just ended
+            except BaseException:
+                held.release()
+                raise
+            return held
+
+        lock, moved = _on_primary(lock_resumed), None
     else:
         from pgjax.runs import check_run_dir
 
         check_run_dir(Path(spec.out or "."), spec.overwrite)  # before asking its disk
         _check_room(p, Path(spec.out or "."))
-        path, lock = _new_folder(p, notify)
+        path, lock, moved = _new_folder(p, notify)
     try:
         result = _drive_folder(p, path, callback, loggers, notify)
         if is_primary():
             save_run_policies(path, result)
             result.summary = folder_summary(result, spec, second_eval)
             write_json(path / "summary.json", result.summary)
-            left = discard_replaced(path)
+            left = discard_replaced(path, moved)
             if left is not None and notify is not None:
                 notify(left)
         return result

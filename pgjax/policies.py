@@ -42,7 +42,7 @@ from pgjax.integrity import (
     write_manifest,
 )
 from pgjax.types import Array, Learner, PRNGKey
-from pgjax.writers import json_safe, write_json
+from pgjax.writers import atomic_open, json_safe, write_json
 
 POLICY_FORMAT = 2  # 2: with a manifest; 1 (read, unverified): before manifests
 PLATFORMS = ("cpu", "cuda")
@@ -127,19 +127,16 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
     blobs = {"greedy.jaxexport": _export(greedy, obs),
              "sample.jaxexport": _export(sample, key_data, obs)}
     for name, blob in blobs.items():
-        tmp = folder / f".{name}.tmp"
-        tmp.write_bytes(blob)
-        tmp.replace(folder / name)
+        with atomic_open(folder / name, binary=True) as f:  # a fresh file, never one that is
+            f.write(blob)  # there already (a hard link to elsewhere)
     paths = jax.tree_util.tree_flatten_with_path(state)[0]
     arrays = {jax.tree_util.keystr(p): np.asarray(jax.random.key_data(x)
                                                   if jnp.issubdtype(x.dtype,
                                                                     jax.dtypes.prng_key)
                                                   else x)
               for p, x in paths}
-    tmp = folder / ".params.npz.tmp"
-    with open(tmp, "wb") as f:
+    with atomic_open(folder / "params.npz", binary=True) as f:
         np.savez(f, **arrays)  # type: ignore[arg-type]
-    tmp.replace(folder / "params.npz")
     info = {
         "format": POLICY_FORMAT,
         "observation_space": space_json(obs_space),

@@ -245,7 +245,7 @@ def take_run_dir(path: str | Path, overwrite: bool = False) -> TakenFolder:
 
     A run that ``overwrite`` replaces is moved to a sibling ``<name>.replaced-<time>`` (so a
     new run that is interrupted never sits beside the old one's files) and
-    ``discard_replaced`` removes it once the new run has completed.
+    ``discard_replaced`` removes it once the new run has completed in this process.
 
     Returns:
         The ``TakenFolder``; release its ``lock`` when the run ends.
@@ -274,12 +274,18 @@ def take_run_dir(path: str | Path, overwrite: bool = False) -> TakenFolder:
             except OSError as exc:
                 raise ValueError(f"could not move the old run {str(path)!r} aside: "
                                  f"{exc.strerror or exc}") from exc
-            old, lock = lock, FolderLock(path, what)
-            old.release()
+            old = lock
+            try:
+                lock = FolderLock(path, what)
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"{exc} (the old run was moved to {str(moved)!r} just "
+                                 "before another run took the folder)") from exc
+            finally:
+                old.release()
         write_json(path / RUN_MARKER, {"pgjax_run": 1, "pid": os.getpid(),
                                         "created": datetime.datetime.now().isoformat()})
         if moved is not None:
-            (path / REPLACED).write_text(moved.name + "\n")
+            write_json(path / REPLACED, {"moved": moved.name})
     except BaseException:
         lock.release()
         raise
@@ -292,30 +298,42 @@ def is_marked_run(path: Path) -> bool:
     return marker.is_file() and not marker.is_symlink()
 
 
-def discard_replaced(path: Path) -> str | None:
-    """Remove the old run that ``take_run_dir`` moved aside for the run in ``path``
-    (called when that run has completed). Only a sibling named ``<name>.replaced-*`` that
-    a pgjax run marked is removed; anything else the marker names is left alone.
+def discard_replaced(path: Path, moved: Path | None = None) -> str | None:
+    """Once the run in ``path`` has completed, remove the old run that ``take_run_dir``
+    moved aside for it, but only when this process moved it (``moved``, known from
+    ``TakenFolder``, never read from the folder). A resumed run finds only the name in
+    ``.replaced`` and says where that run is: nothing the folder holds makes pgjax read or
+    delete a path outside it.
 
     Returns:
-        ``None``, or one line saying what was left alone and why.
+        ``None``, or one line saying what was left and where.
     """
+    import json
+
     marker = path / REPLACED
     if marker.is_symlink() or not marker.is_file():
         return None
     try:
-        name = plain_name(marker.read_text(encoding="utf-8").strip(), f"{marker}'s folder")
-    except (OSError, UnicodeDecodeError, IntegrityError) as exc:
+        text = marker.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         marker.unlink()
         return f"pgjax: {marker} was not used: {exc}"
-    moved = path.parent / name
     marker.unlink()
-    if not name.startswith(f"{path.name}.replaced-") or moved.is_symlink() \
-            or not is_marked_run(moved):
-        return (f"pgjax: {str(moved)!r}, named by {marker.name}, is not the run moved "
-                "aside for this one; it is left alone")
-    shutil.rmtree(moved, ignore_errors=True)
-    return None
+    if moved is not None:
+        shutil.rmtree(moved, ignore_errors=True)
+        return None
+    try:
+        record = json.loads(text)
+        name = plain_name(record.get("moved") if isinstance(record, dict) else None,
+                          f"{marker}'s moved")
+    except (ValueError, AttributeError) as exc:
+        legacy = text.strip()
+        where = repr(legacy) if legacy.startswith(os.sep) else f"a folder it names ({exc})"
+        return (f"pgjax: the run this one replaced was moved aside to {where}; it is left "
+                "for you to remove")
+    return (f"pgjax: the run this one replaced was moved aside to "
+            f"{str(path.parent / name)!r} before this run was interrupted; it is left for "
+            "you to remove")
 
 
 def append_text(path: Path, text: str) -> None:
@@ -394,7 +412,7 @@ def save_checkpoint(folder: Path, carry: Any, metrics: Mapping[str, np.ndarray],
             "carry_shapes": [list(np.shape(arrays[f"carry_{i:04d}"])) for i in range(len(names))],
             "metric_shapes": [list(np.shape(metrics[n])) for n in metric_names],
             "metric_dtypes": [str(np.asarray(metrics[n]).dtype) for n in metric_names]}
-    manager = _manager(folder, keep)
+    manager = _manager(folder)  # it keeps every step: the old ones go once this one verifies
     try:
         manager.save(step, args=ocp.args.Composite(arrays=ocp.args.StandardSave(arrays),
                                                    meta=ocp.args.JsonSave(json_safe(info))),
@@ -403,6 +421,10 @@ def save_checkpoint(folder: Path, carry: Any, metrics: Mapping[str, np.ndarray],
     finally:
         manager.close()
     write_manifest(folder / str(step), {"iteration": step})  # last: the step is complete
+    if keep is not None:  # only now, so a kill at any moment leaves a step that verifies
+        for old in checkpoint_steps(folder)[:-int(keep)]:
+            if old < step:
+                shutil.rmtree(folder / str(old), ignore_errors=True)
     return folder / str(step)
 
 
@@ -841,6 +863,10 @@ def read_run_config(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{where} is not a run folder: no such folder")
     try:
         no_links(folder, RESUME_ENTRIES)
+        for name in ("wandb",):  # W&B writes links of its own inside (latest-run)
+            if (folder / name).is_symlink():
+                raise IntegrityError(f"{str(folder / name)!r} is a symbolic link; a pgjax "
+                                     "folder holds none, so it is not followed: remove it")
     except IntegrityError as exc:
         raise ValueError(f"{where}: {exc}") from exc
     file = folder / "config.json"

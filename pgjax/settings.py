@@ -239,8 +239,10 @@ def check_value(info: SettingInfo, value: Any) -> Any:
     except _SkipError:
         return value
     if isinstance(value, int) and not isinstance(value, bool) and arr.dtype == object:
-        raise _fail(info, value, f"an integer{_in(rule)} below 2**63 (this one has "
-                    f"{len(str(abs(value)))} digits)")
+        if kind == "int":
+            raise _fail(info, value, f"an integer{_in(rule)} below 2**63 (this one has "
+                        f"{len(str(abs(value)))} digits)")
+        arr = np.asarray(float(value))
     if not np.issubdtype(arr.dtype, np.number):  # booleans, strings, objects
         raise _fail(info, value, f"a number{_in(rule)}")
     if kind == "int":

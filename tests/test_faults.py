@@ -132,13 +132,59 @@ class Outside:
     def untouched(self) -> Iterator[list[str]]:
         before = _snapshot(self.root)
         seen: list[str] = []
+        watch = _Inotify([self.root, *(p for p in self.root.rglob("*") if p.is_dir())])
         _WATCHED.append((os.path.realpath(self.root), seen))
         try:
             yield seen
         finally:
             _WATCHED.pop()
+            events = watch.close()
+        assert events == [], events  # no system call opened, read, wrote or moved anything
         assert _snapshot(self.root) == before
         assert seen == [], seen
+
+
+class _Inotify:
+    """Linux inotify on some folders: every open, read, write, attribute change, creation,
+    deletion or move of an entry in them, by any code of this process (XLA's and orbax's
+    C++ too) or another; an empty record where inotify is missing."""
+
+    MASK = 0xFFF  # IN_ALL_EVENTS
+
+    def __init__(self, folders: list[Path]):
+        import ctypes
+        import ctypes.util
+
+        self.names: dict[int, str] = {}
+        self.fd = -1
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+            self.fd = libc.inotify_init1(os.O_NONBLOCK)
+        except (OSError, AttributeError):
+            return
+        for folder in folders:
+            wd = libc.inotify_add_watch(self.fd, os.fsencode(folder), self.MASK)
+            if wd >= 0:
+                self.names[wd] = str(folder)
+
+    def close(self) -> list[str]:
+        import struct
+
+        if self.fd < 0:
+            return []
+        data = b""
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(self.fd, 1 << 16):
+                data += chunk
+        os.close(self.fd)
+        events, i = [], 0
+        while i + 16 <= len(data):
+            wd, mask, _, n = struct.unpack_from("iIII", data, i)
+            name = data[i + 16:i + 16 + n].rstrip(b"\0").decode()
+            i += 16 + n
+            if mask & self.MASK:
+                events.append(f"{self.names.get(wd, wd)}/{name}: {mask:#x}")
+        return events
 
 
 # --------------------------------------------------------------------------- containment
@@ -181,6 +227,9 @@ def test_links_in_a_run_folder_are_refused_not_followed(
     program = d / "policy" / "run-0" / "greedy.jaxexport"
     program.unlink()
     program.symlink_to(outside.root / "secret.txt")
+    # W&B's folder a link to elsewhere: a resume with --wandb would write there
+    f = _copy(finished[1], tmp_path / "f", interrupted=True)
+    (f / "wandb").symlink_to(outside.root / "folder", target_is_directory=True)
     # a run folder that is itself a link, resumed or overwritten
     e = tmp_path / "e"
     e.symlink_to(outside.root, target_is_directory=True)
@@ -194,6 +243,8 @@ def test_links_in_a_run_folder_are_refused_not_followed(
         assert "metrics.jsonl' is a symbolic link" in capsys.readouterr().err
         with pytest.raises(IntegrityError, match="symbolic link"):
             pgjax.load_policy(d)
+        with pytest.raises(ValueError, match=r"wandb' is a symbolic link"):
+            pgjax.train(resume=f)
         with pytest.raises(ValueError, match="is a symbolic link"):
             pgjax.train(resume=e)
         with pytest.raises(ValueError, match="is a symbolic link"):
@@ -202,15 +253,28 @@ def test_links_in_a_run_folder_are_refused_not_followed(
 
 def test_a_replaced_marker_naming_another_folder_removes_nothing(
         finished: tuple[pgjax.Result, Path], tmp_path: Path) -> None:
-    outside = Outside(tmp_path / "outside")
-    (outside.root / ".pgjax-run").write_text("{}")  # even a folder that looks like a run
+    outside = Outside(tmp_path / "run.replaced-20260101-000000-000000")  # named as one
+    (outside.root / ".pgjax-run").write_text("{}")  # and marked as a run
     run_dir = _copy(finished[1], tmp_path / "run")
     with outside.untouched():
         for named in (str(outside.root), "../outside", outside.root.name):
-            (run_dir / ".replaced").write_text(named + "\n")
-            line = discard_replaced(run_dir)
-            assert line is not None and ("left alone" in line or "not used" in line), line
-            assert not (run_dir / ".replaced").exists()
+            for marker in (named + "\n", json.dumps({"moved": named})):
+                (run_dir / ".replaced").write_text(marker)
+                line = discard_replaced(run_dir)  # as a resumed run calls it
+                assert line is not None and "left for you to remove" in line, line
+                assert not (run_dir / ".replaced").exists()
+
+
+def test_overwrite_then_completion_removes_exactly_the_run_it_moved(
+        finished: tuple[pgjax.Result, Path], tmp_path: Path) -> None:
+    run_dir = _copy(finished[1], tmp_path / "run")
+    lines: list[str] = []
+    run(plan(RunSpec(settings={**PPO}, num_chunks=4, out=run_dir, overwrite=True)),
+        notify=lines.append)
+    assert len(lines) == 1 and "is moved to" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # the moved run is gone
+    assert (run_dir / "metrics.jsonl").read_bytes() == \
+        (finished[1] / "metrics.jsonl").read_bytes()
 
 
 def test_overwrite_moves_only_a_folder_a_run_marked(tmp_path: Path) -> None:
@@ -340,13 +404,25 @@ def test_a_run_killed_before_its_first_checkpoint_says_so(tmp_path: Path) -> Non
 
 
 def test_two_runs_started_together_on_one_folder_one_runs_one_is_refused(
-        finished: tuple[pgjax.Result, Path], tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
-    start = threading.Barrier(2)
+        finished: tuple[pgjax.Result, Path], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import pgjax.runs
+
+    # Both runs are held just before they lock the folder, then let go together: the
+    # worst moment (both have checked the empty folder).
+    run_dir, start = tmp_path / "run", threading.Barrier(2, timeout=120)
+    real = pgjax.runs.FolderLock
+
+    def together(folder: Path, what: str) -> FolderLock:
+        if threading.current_thread() is not threading.main_thread():
+            with contextlib.suppress(threading.BrokenBarrierError):
+                start.wait()
+        return real(folder, what)
+
+    monkeypatch.setattr(pgjax.runs, "FolderLock", together)
     outcomes: list[Any] = []
 
     def one() -> None:
-        start.wait()
         try:
             outcomes.append(_train(run_dir))
         except Exception as exc:  # noqa: BLE001
@@ -359,14 +435,59 @@ def test_two_runs_started_together_on_one_folder_one_runs_one_is_refused(
         t.join()
     refused = [o for o in outcomes if isinstance(o, Exception)]
     assert len(refused) == 1 and len(outcomes) == 2, outcomes
-    assert isinstance(refused[0], FolderBusyError | ValueError)
-    assert "in use by another run" in str(refused[0]) or "already holds a run" in str(
-        refused[0]), refused[0]
+    assert isinstance(refused[0], FolderBusyError), refused[0]
+    assert "is in use by another run" in str(refused[0])
     for name in ("metrics.jsonl", "metrics.csv"):  # the folder is the solo run's, bitwise
         assert (run_dir / name).read_bytes() == (finished[1] / name).read_bytes()
     steps = checkpoint_steps(run_dir / "checkpoints")
     assert steps == [2, 3, 4] and all(checkpoint_problem(run_dir / "checkpoints" / str(s),
                                                          True) is None for s in steps)
+
+
+def test_two_pgjax_train_processes_on_one_folder_exactly_one_runs(
+        finished: tuple[pgjax.Result, Path], tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    flags = ["train", "--algo", "ppo", "--steps", str(PPO["total_steps"]), "--quiet", "--set",
+             *(f"{k}={v}" for k, v in PPO.items() if k != "total_steps"), "--out", str(run_dir)]
+    procs = [subprocess.Popen([sys.executable, "-m", "pgjax.cli", *flags],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], [e[-1500:] for _, e in outs]
+    err = next(e for p, (_, e) in zip(procs, outs, strict=True) if p.returncode == 2)
+    assert "is in use by another run" in err or "already holds a run" in err, err
+    assert (run_dir / "metrics.jsonl").read_bytes() == (finished[1] / "metrics.jsonl").read_bytes()
+    resumed = _copy(run_dir, tmp_path / "again", interrupted=True)  # and it resumes
+    pgjax.train(resume=resumed)
+    assert (resumed / "metrics.jsonl").read_bytes() == (run_dir / "metrics.jsonl").read_bytes()
+
+
+def test_a_kill_between_a_checkpoint_and_its_manifest_leaves_one_that_verifies(
+        finished: tuple[pgjax.Result, Path], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import pgjax.runs
+
+    real, calls = pgjax.runs.write_manifest, []
+
+    def killed(folder: Path, extra: Any = None) -> Path:  # the process dies at checkpoint 3
+        calls.append(folder.name)
+        if folder.name == "3":
+            raise SystemExit("killed")
+        return real(folder, extra)
+
+    monkeypatch.setattr(pgjax.runs, "write_manifest", killed)
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit):
+        _train(run_dir, keep_checkpoints=1)
+    monkeypatch.undo()
+    assert checkpoint_steps(run_dir / "checkpoints") == [2, 3]  # 2 kept until 3 verifies
+    assert checkpoint_problem(run_dir / "checkpoints" / "3", True) is not None
+    lines: list[str] = []
+    run(plan(resumed_spec(run_dir, {}, keep_checkpoints=1)), notify=lines.append)
+    assert len(lines) == 1 and "resuming from checkpoint 2" in lines[0], lines
+    assert (run_dir / "metrics.jsonl").read_bytes() == (finished[1] / "metrics.jsonl").read_bytes()
+    assert checkpoint_steps(run_dir / "checkpoints") == [4]
 
 
 def test_a_held_folder_is_refused_at_once_and_a_dead_holders_lock_is_free(
@@ -519,6 +640,23 @@ def test_gradient_free_methods_stop_when_they_diverge(tmp_path: Path, algo: str,
         pgjax.train("CartPole-v1", algo, num_generations=4, out=run_dir, **settings)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "diverged"
+
+
+def test_a_search_whose_optimiser_state_overflows_is_not_sound() -> None:
+    trainer, hparams = pgjax.make_trainer("CartPole-v1", "openai_es", num_generations=2)
+    state = trainer.init(jax.random.key(0), hparams).learner_state
+    check = trainer.loop.state_finite
+    assert bool(check(state))
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(state)
+    for i, (path, leaf) in enumerate(leaves):
+        name, leaf = jax.tree_util.keystr(path), jax.numpy.asarray(leaf)
+        if not jax.numpy.issubdtype(leaf.dtype, jax.numpy.floating) or not leaf.size \
+                or "hparams" in name:  # (checked settings: they refuse inf themselves)
+            continue
+        broken = [x for _, x in leaves]
+        broken[i] = leaf.at[(0,) * leaf.ndim].set(np.inf)
+        sound = bool(check(jax.tree.unflatten(treedef, broken)))
+        assert sound == ("fitness" in name.lower() or "values" in name.lower()), name
 
 
 # --------------------------------------------------------------------------- SIGTERM

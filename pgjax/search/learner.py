@@ -237,10 +237,16 @@ class SearchLoop:
         return True  # a diverged candidate's fitness is -inf on purpose
 
     def state_finite(self, learner_state: Any) -> Array:
-        # The candidates (what the policies act with) must be finite; elsewhere a search
-        # keeps infinities on purpose (Nelder-Mead's unscored vertices, a best of -inf),
-        # but never NaN.
-        return all_finite(learner_state.candidates) & all_finite(learner_state, nan_only=True)
+        # Every float of the state is finite (the candidates, the search mean, step sizes,
+        # the optimiser's moments, the observation filter), except scores: fields whose
+        # name says fitness or values may hold -inf or inf on purpose (a diverged
+        # candidate's score, Nelder-Mead's unscored vertices), never NaN.
+        ok = jnp.asarray(True)
+        for path, leaf in jax.tree_util.tree_flatten_with_path(learner_state)[0]:
+            name = jax.tree_util.keystr(path).lower()
+            scores = "fitness" in name or "values" in name
+            ok = ok & all_finite(leaf, nan_only=scores)
+        return ok
 
     @property
     def splits_envs(self) -> bool:

@@ -213,7 +213,8 @@ class Trainer:
                              f"loop; the trainer's are {', '.join(GRADIENT_LOOPS)}")
         self.loop: Loop = learner.loop or GRADIENT_LOOPS[learner.rollout_mode]
         self.nan_only = self.loop.nan_only
-        self.state_finite = self.loop.state_finite
+        # (a Loop written before state_finite existed: every float of the state finite)
+        self.state_finite = getattr(self.loop, "state_finite", all_finite)
         self.num_envs = int(shape.num_envs)
         self.num_steps = int(shape.num_steps)
         self.num_iterations = int(shape.num_iterations)
