@@ -23,12 +23,14 @@ has several runs (seeds x configurations), nobody chose the devices (``devices=`
 ``--devices``, ``XLA_FLAGS=--xla_force_host_platform_device_count``) and JAX's backend has not
 started yet, ``plan`` asks XLA for one host device per usable core
 (``host_device_request``) and spreads the runs over them (``default_run_devices``): the
-largest count that divides the runs. Results are bitwise those of one device wherever
-the vmapped group of runs gives the same bits as the whole batch (it does for the PPO and
-REINFORCE CartPole runs tested). ``PGJAX_HOST_DEVICES=off`` (or ``1``) keeps one device,
-``PGJAX_HOST_DEVICES=N`` asks for N; a backend already started (by JAX code run before the
-first plan) is reported once and used as it is. Several processes (``jax.distributed``) are
-left alone. A single run never changes anything.
+largest count that divides the runs. Each device computes the groups of runs that
+``devices=1`` computes in the same process (``run_batch``); CartPole PPO's results are
+bitwise those of ``devices=1`` (tested), other runs can differ in the last bits where XLA
+compiles one group otherwise than a loop over groups (a small REINFORCE run does).
+``PGJAX_HOST_DEVICES=off`` (or ``1``) keeps one device, ``PGJAX_HOST_DEVICES=N`` asks for
+N; a backend already started (by JAX code run before the first plan) is reported once and
+used as it is. Several processes (``jax.distributed``) are left alone. A single run never
+changes anything.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ import pytest
 
 import pgjax
 from pgjax.cli import main
+from pgjax.planner import plan, resumed_spec, run
 from pgjax.policies import evaluate_in_gymnasium, evaluate_policy, load_policy
 from pgjax.runs import (
     TrainingInterrupted,
@@ -221,9 +222,13 @@ def test_overwrite_moves_the_old_run_aside_before_writing(tmp_path: Path) -> Non
     assert len(aside) == 1 and (aside[0] / "metrics.jsonl").read_bytes() == first
     assert json.loads((path / "config.json").read_text())["seed"] == 1  # nothing mixed
     assert not (path / "policy").exists()
-    pgjax.train(resume=path)  # the new run completes: the old one is removed
+    lines: list[str] = []
+    run(plan(resumed_spec(path, {})), notify=lines.append)  # completes after a resume: the
+    assert len(lines) == 1 and str(aside[0]) in lines[0]  # old run is left, and said where
+    assert (aside[0] / "metrics.jsonl").read_bytes() == first
     pgjax.train("CartPole-v1", "reinforce", out=path, overwrite=True, **RUNS["reinforce"])
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith("run.replaced-")]
+    # a run that completes in the process that moved the old one removes it
+    assert [p for p in tmp_path.iterdir() if p.name.startswith("run.replaced-")] == aside
 
 
 def test_resume_refuses_what_is_not_its_run(whole_runs: dict[str, tuple[pgjax.Result, Path]],

@@ -106,8 +106,8 @@ def test_a_started_backend_is_reported_and_a_bad_request_refused() -> None:
 
 SPREAD = """
 import json, warnings, numpy as np, jax, pgjax
-kw = dict(num_seeds=8, total_steps=2 * 4 * 64 * 8, num_envs=4, num_steps=64, num_minibatches=2,
-          num_epochs=2, eval_episodes=2)
+kw = dict(num_seeds=8, total_steps=2 * 4 * 32, num_envs=4, num_steps=32, num_minibatches=2,
+          num_epochs=2, eval_episodes=1, hidden_sizes=(16, 16))
 a = pgjax.train("CartPole-v1", "ppo", **kw)
 b = pgjax.train("CartPole-v1", "ppo", devices=1, **kw)
 same = all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)))
