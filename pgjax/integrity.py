@@ -59,9 +59,11 @@ def plain_name(value: Any, what: str) -> str:
     return value
 
 
-def no_links(root: Path, names: Iterable[str] | None = None) -> None:
+def no_links(root: Path, names: Iterable[str] | None = None,
+             shallow: Iterable[str] = ()) -> None:
     """Refuse a symbolic link at ``root``, among its entries ``names`` (all of them when
-    ``None``) or anywhere below those that are folders.
+    ``None``) or anywhere below those that are folders; the entries ``shallow`` are checked
+    themselves only (a folder another tool writes links into, such as W&B's).
 
     Raises:
         IntegrityError: naming the link.
@@ -72,6 +74,10 @@ def no_links(root: Path, names: Iterable[str] | None = None) -> None:
                              "does not follow one: use the real folder")
     if not root.is_dir():
         return
+    for entry in (root / n for n in shallow):
+        if entry.is_symlink():
+            raise IntegrityError(f"{str(entry)!r} is a symbolic link; a pgjax folder holds "
+                                 "none, so it is not followed: remove it")
     entries = [root / n for n in names] if names is not None else list(root.iterdir())
     for entry in entries:
         if entry.is_symlink():

@@ -862,11 +862,7 @@ def read_run_config(path: str | Path) -> dict[str, Any]:
     if not folder.is_dir():
         raise ValueError(f"{where} is not a run folder: no such folder")
     try:
-        no_links(folder, RESUME_ENTRIES)
-        for name in ("wandb",):  # W&B writes links of its own inside (latest-run)
-            if (folder / name).is_symlink():
-                raise IntegrityError(f"{str(folder / name)!r} is a symbolic link; a pgjax "
-                                     "folder holds none, so it is not followed: remove it")
+        no_links(folder, RESUME_ENTRIES, shallow=("wandb",))  # W&B links inside it itself
     except IntegrityError as exc:
         raise ValueError(f"{where}: {exc}") from exc
     file = folder / "config.json"

@@ -70,10 +70,9 @@ def test_sigterm_to_one_process_stops_both_at_a_checkpoint(tmp_path: Path) -> No
     import time
 
     # a pause after each chunk (a module given to --import): the signal comes mid-run
-    (tmp_path / "slow_chunks.py").write_text(
-        "import time, pgjax.runs as r\nchunk = r.RunFolder.chunk\n"
-        "def slow(self, c):\n    chunk(self, c)\n    time.sleep(1.0)\n"
-        "r.RunFolder.chunk = slow\n")
+    from run_procs import SLOW_CHUNKS, first_chunk_written
+
+    (tmp_path / "slow_chunks.py").write_text(SLOW_CHUNKS)
     out, port = tmp_path / "run", _free_port()
     flags = [*FLAGS, "--steps", str(8 * 4 * 32), "--import", "slow_chunks", "--out", str(out)]
     procs = [subprocess.Popen(
@@ -83,8 +82,7 @@ def test_sigterm_to_one_process_stops_both_at_a_checkpoint(tmp_path: Path) -> No
         text=True) for i in range(2)]
     try:
         deadline = time.monotonic() + 900
-        while time.monotonic() < deadline and not ((out / "progress.jsonl").exists() and (
-                out / "progress.jsonl").read_text().count("\n") >= 1):
+        while time.monotonic() < deadline and not first_chunk_written(out):
             time.sleep(0.05)
         procs[1].send_signal(signal.SIGTERM)  # the scheduler stops one host
         outs = [p.communicate(timeout=300) for p in procs]

@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 import pytest
+from run_procs import SLOW_CHUNKS, signal_after_first_chunk
 
 import pgjax
 from pgjax.cli import main
@@ -670,28 +670,13 @@ def test_sigterm_checkpoints_at_the_chunk_boundary_and_resumes_bitwise(
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     # A chunk per iteration and a pause after each (a module given to --import), so the
     # signal surely comes mid-run.
-    (tmp_path / "slow_chunks.py").write_text(
-        "import time, pgjax.runs as r\n"
-        "chunk = r.RunFolder.chunk\n"
-        "def slow(self, c):\n    chunk(self, c)\n    time.sleep(1.0)\n"
-        "r.RunFolder.chunk = slow\n")
+    (tmp_path / "slow_chunks.py").write_text(SLOW_CHUNKS)
     proc = subprocess.Popen([sys.executable, "-m", "pgjax.cli", "train", *flags, "--import",
                              "slow_chunks"],
                             env={**env, "PYTHONPATH": os.pathsep.join(
                                 [str(tmp_path), env.get("PYTHONPATH", "")])},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 600
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (cut / "progress.jsonl").exists() and \
-                    (cut / "progress.jsonl").read_text().count("\n") >= 1:
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "the run ended before it could be stopped"
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=600)
-    finally:
-        proc.kill()
+    err = signal_after_first_chunk(proc, cut, signal.SIGTERM, timeout=600)
     assert proc.returncode == 130, err
     assert "SIGTERM" in err and "--resume" in err
     summary = json.loads((cut / "summary.json").read_text())

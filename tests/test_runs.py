@@ -10,13 +10,13 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 import pytest
+from run_procs import signal_after_first_chunk
 
 import pgjax
 from pgjax.cli import main
@@ -345,18 +345,7 @@ def test_sigint_to_a_real_pgjax_train_then_resume_equals_the_whole_run(tmp_path:
                    capture_output=True, timeout=1200)
     proc = subprocess.Popen(_pgjax("train", *flags, "--out", str(cut)), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 1200
-        while time.monotonic() < deadline and proc.poll() is None:
-            progress = cut / "progress.jsonl"
-            if progress.exists() and progress.read_text().count("\n") >= 1:
-                break
-            time.sleep(0.05)
-        assert proc.poll() is None, "the run ended before it could be interrupted"
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=600)
-    finally:
-        proc.kill()
+    err = signal_after_first_chunk(proc, cut, signal.SIGINT)
     assert proc.returncode == 130, err
     assert "--resume" in err
     summary = json.loads((cut / "summary.json").read_text())
