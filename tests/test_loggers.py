@@ -8,6 +8,7 @@ import math
 import struct
 import subprocess
 import sys
+import time
 import types
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -156,6 +157,8 @@ def _wandb_records(path: Path) -> list[Any]:
         if kind == 0:
             pos += left
             continue
+        if pos + 7 + length > len(data):  # a piece still being written
+            break
         piece = data[pos + 7:pos + 7 + length]
         pos += 7 + length
         if kind == 1:
@@ -170,12 +173,27 @@ def _wandb_records(path: Path) -> list[Any]:
     return [record_type.FromString(r) for r in records]
 
 
+def _finished_records(path: Path, wait_s: float = 120.0) -> list[Any]:
+    """The records of an offline run file once its ``exit`` record is there.
+
+    ``run.finish()`` returns when wandb's service has the run's end, and the service (its
+    own process) writes the file behind it: on a loaded machine the file can still be short
+    when ``finish`` returns (CI once read one without its ``run`` record)."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        records = _wandb_records(path)
+        if any(r.WhichOneof("record_type") == "exit" for r in records):
+            return records
+        assert time.monotonic() < deadline, f"{path} has no exit record after {wait_s:g} s"
+        time.sleep(0.2)
+
+
 def _wandb_run(path: Path) -> tuple[Any, dict[str, Any], dict[str, dict[int, float]]]:
     """``(run record, config, {key: {step: value}})`` of one offline run file."""
     run: Any = None
     config: dict[str, Any] = {}
     history: dict[str, dict[int, float]] = {}
-    for record in _wandb_records(path):
+    for record in _finished_records(path):
         kind = record.WhichOneof("record_type")
         if kind == "run":
             run = record.run
