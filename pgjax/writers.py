@@ -359,14 +359,29 @@ def curve_stats(
         warnings.simplefilter("ignore", RuntimeWarning)  # columns where every run is NaN
         mid = np.nanmean(y, axis=0) if center == "mean" else np.nanmedian(y, axis=0)
         if band == "quantile":
-            low = np.nanquantile(y, q_low, axis=0)
-            high = np.nanquantile(y, q_high, axis=0)
+            low, high = _nanquantile(y, q_low), _nanquantile(y, q_high)
         else:
             spread = np.nanstd(y, axis=0)
             if band == "sem":
                 spread = spread / np.sqrt(np.maximum(np.sum(np.isfinite(y), axis=0), 1))
             low, high = mid - spread, mid + spread
     return mid, low, high
+
+
+def _nanquantile(y: np.ndarray, q: float) -> np.ndarray:
+    """``np.nanquantile(y, q, axis=0)`` (its default linear method) for ``y[runs, N]``, in
+    whole-array operations: numpy's own goes column by column once a NaN is present (0.2 s
+    for a 1,000-point learning curve)."""
+    ordered = np.sort(y, axis=0)  # NaNs last
+    n = np.sum(~np.isnan(y), axis=0)
+    h = (np.maximum(n, 1) - 1) * q
+    lo = np.floor(h).astype(np.int64)
+    hi = np.minimum(lo + 1, np.maximum(n - 1, 0))
+    a = np.take_along_axis(ordered, lo[None], axis=0)[0]
+    b = np.take_along_axis(ordered, hi[None], axis=0)[0]
+    t = h - lo
+    out = np.where(t >= 0.5, b - (b - a) * (1 - t), a + (b - a) * t)  # numpy's lerp
+    return np.where(n > 0, out, np.nan)
 
 
 class Curve(NamedTuple):

@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 import types
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -398,6 +399,23 @@ def test_quantile_band_stays_inside_the_runs() -> None:
     np.testing.assert_allclose(high[1], np.quantile(y[:, 1], 0.9))
     with pytest.raises(ValueError, match=re.escape("band='iqr' is not one of")):
         curve_stats(y, "iqr")
+
+
+def test_quantile_band_equals_numpys_nanquantile_bitwise() -> None:
+    # curve_stats computes the quantiles in whole-array operations (numpy's nanquantile
+    # goes column by column once a NaN is present); they are numpy's, bit for bit.
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        runs, n = int(rng.integers(1, 9)), int(rng.integers(1, 40))
+        y = rng.normal(size=(runs, n)) * 1e3
+        y[rng.random((runs, n)) < 0.4] = np.nan  # some columns have no value at all
+        for q in (0.0, 0.1, 0.5, 0.9, 1.0):
+            _, low, high = curve_stats(y, "quantile", quantiles=(q, q))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # the all-NaN columns
+                want = np.nanquantile(y, q, axis=0)
+            np.testing.assert_array_equal(low, want)
+            np.testing.assert_array_equal(high, want)
 
 
 @pytest.fixture
