@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import importlib
 import os
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -290,12 +292,20 @@ def _plot_run(result: Any, out: Path) -> None:
                       title=f"{result.config['algo']} on {result.config['env']}")
 
 
-def _load_plotting() -> None:
-    """Import what ``plot_training_run`` draws with (about 0.6 s here), off the main
-    thread; an import that fails here fails again, and is reported, where it is used."""
+def _preload() -> None:
+    """Import what the run's first checkpoint writes with (orbax, about 0.2 s) and what
+    ``plot_training_run`` draws with (matplotlib, about 0.5 s), and load the plot's fonts,
+    off the main thread while it compiles; whatever fails here fails again, and is
+    reported, where it is used."""
+    with contextlib.suppress(Exception):
+        import orbax.checkpoint  # noqa: F401
     try:
-        import matplotlib.backends.backend_agg  # noqa: F401
-        import matplotlib.figure  # noqa: F401
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        figure = Figure(figsize=(1, 1))
+        figure.add_subplot().set_title("pgjax")
+        FigureCanvasAgg(figure).draw()
     except Exception:  # noqa: S110
         pass
 
@@ -314,13 +324,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pgjax.callbacks import ProgressBar
     from pgjax.planner import plan, run
     from pgjax.runs import AlreadyCompleteError, TrainingInterrupted, unique_run_dir
+    from pgjax.startup import Phases, process_age_s
     from pgjax.trainer import NonFiniteError
+
+    phases, started = Phases(), time.perf_counter()
+    phases.add("start and import", process_age_s() or 0.0)
 
     # Everything is parsed and checked before anything is compiled or written.
     _start_processes(args)
     primary = distributed.is_primary()
-    if primary:  # matplotlib (for the learning curve process 0 draws) loads while it compiles
-        threading.Thread(target=_load_plotting, daemon=True).start()
+    preload = threading.Thread(target=_preload, daemon=True)
+    if primary:  # orbax and matplotlib (for the learning curve) load while it compiles
+        preload.start()
     if args.no_cache:
         import jax
 
@@ -329,7 +344,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         enable_compile_cache()
     import_modules(args.imports or [])
     try:
-        planned = plan(run_spec(args))
+        with phases("plan"):
+            planned = plan(run_spec(args))
     except AlreadyCompleteError as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 0
@@ -344,7 +360,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     bar = None if args.quiet or not primary else ProgressBar()
     try:
         result = run(planned, bar, notify=lambda line: print(line, file=sys.stderr),
-                     second_eval=True)
+                     second_eval=True, phases=phases)
     except TrainingInterrupted as exc:
         print(f"pgjax: {exc}", file=sys.stderr)
         return 130
@@ -355,7 +371,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not primary:
         distributed.barrier("pgjax train done")
         return 0
-    _plot_run(result, out)
+    with phases("learning curve"):
+        preload.join()  # matplotlib draws in one thread at a time
+        _plot_run(result, out)
     _print_result(result, spec)
     distributed.barrier("pgjax train done")
     summary = result.summary or {}
@@ -363,6 +381,9 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"episodes per run; compile {result.timing['compile_s']:.1f}s, run "
           f"{result.timing['run_s']:.1f}s, {result.timing['env_steps_per_s']:,.0f} env "
           f"steps/s; wrote {out}/")
+    if args.verbose:
+        total = phases.seconds["start and import"] + time.perf_counter() - started
+        print(f"pgjax: {phases.line(total)}", file=sys.stderr)
     return 0
 
 
@@ -674,6 +695,10 @@ def _add_train_parser(sub: Any, argv: Sequence[str]) -> argparse.ArgumentParser:
     train.add_argument("--wandb-project", default=None, dest="wandb_project",
                        help="the W&B project (default wandb's)")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--verbose", action="store_true",
+                       help="at the end, where the wall time went: start and import, plan, "
+                            "compile, run, evaluation, policy export, ... (summary.json's "
+                            "phases_s has them too)")
     train.add_argument("--no-cache", action="store_true", dest="no_cache",
                        help="do not use JAX's persistent compilation cache (default: on, in "
                             "$PGJAX_CACHE_DIR or the user cache folder)")

@@ -41,7 +41,7 @@ from pgjax.envs.registry import make, registered_envs
 from pgjax.export import export_policy
 from pgjax.sharding import DeviceLayout, device_layout, place_carry
 from pgjax.spec import RUN_KEYS, SEED_LIMIT, RunSpec, check_seed
-from pgjax.startup import default_run_devices
+from pgjax.startup import Phases, default_run_devices
 from pgjax.trainer import (
     BatchedTrainer,
     Progress,
@@ -402,7 +402,7 @@ class Result:
 
 def run(p: Plan, callback: Callable[[Progress], None] | None = None,
         loggers: Sequence[MetricLogger] = (), notify: Callable[[str], None] | None = None,
-        second_eval: bool = False) -> Result:
+        second_eval: bool = False, phases: Phases | None = None) -> Result:
     """Execute a plan: compile once, run, evaluate; in its run folder when the spec has
     ``out`` or ``resume``.
 
@@ -413,6 +413,8 @@ def run(p: Plan, callback: Callable[[Progress], None] | None = None,
         notify: told (one line) when an old run is moved aside for this one.
         second_eval: also evaluate the other mode (sampled after greedy, or the reverse)
             for the folder's ``summary.json`` (``pgjax train`` does).
+        phases: told the wall time of each phase (``pgjax train --verbose``); with a run
+            folder, ``summary.json``'s ``phases_s`` has them.
 
     Returns:
         A ``Result``.
@@ -424,9 +426,19 @@ def run(p: Plan, callback: Callable[[Progress], None] | None = None,
     if spec.out is None and spec.resume is None:
         out, timing = drive(p.program, p.key, p.hparams, callback, spec.num_chunks,
                             stop_on_nonfinite=spec.stop_on_nonfinite)
+        _timed(phases or Phases(), timing)
         return Result(out, timing, p.built, p.hparams, p.config, p.combos, p.num_runs,
                       p.batched)
-    return _run_in_folder(p, callback, loggers, notify, second_eval)
+    return _run_in_folder(p, callback, loggers, notify, second_eval, phases or Phases())
+
+
+def _timed(phases: Phases, timing: Timing) -> None:
+    """The driver's phases: compile, run (its hooks' files and checkpoints a part of it)
+    and the final evaluation."""
+    phases.add("compile", timing.compile_s)
+    phases.add("run", timing.run_s)
+    phases.add("run: files and checkpoints", timing.hooks_s)
+    phases.add("evaluation", timing.eval_s)
 
 
 def make_loggers(spec: RunSpec, out: Path, config: dict[str, Any], num_runs: int
@@ -569,7 +581,7 @@ def _check_room(p: Plan, out: Path) -> None:
 
 def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
                    loggers: Sequence[MetricLogger], notify: Callable[[str], None] | None,
-                   second_eval: bool) -> Result:
+                   second_eval: bool, phases: Phases) -> Result:
     """``run`` with a run folder: locked for the whole run, files after every chunk,
     checkpoints, resume."""
     from pgjax.distributed import is_primary
@@ -592,18 +604,23 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
                 raise
             return held
 
-        lock, moved = _on_primary(lock_resumed), None
+        with phases("folder"):
+            lock, moved = _on_primary(lock_resumed), None
     else:
         from pgjax.runs import check_run_dir
 
-        check_run_dir(Path(spec.out or "."), spec.overwrite)  # before asking its disk
-        _check_room(p, Path(spec.out or "."))
-        path, lock, moved = _new_folder(p, notify)
+        with phases("folder"):
+            check_run_dir(Path(spec.out or "."), spec.overwrite)  # before asking its disk
+            _check_room(p, Path(spec.out or "."))
+            path, lock, moved = _new_folder(p, notify)
     try:
-        result = _drive_folder(p, path, callback, loggers, notify)
+        result = _drive_folder(p, path, callback, loggers, notify, phases)
         if is_primary():
-            save_run_policies(path, result)
-            result.summary = folder_summary(result, spec, second_eval)
+            with phases("policy export"):
+                save_run_policies(path, result)
+            with phases("summary"):  # the second evaluation, when asked for
+                result.summary = folder_summary(result, spec, second_eval)
+            result.summary["phases_s"] = dict(phases.seconds)
             write_json(path / "summary.json", result.summary)
             left = discard_replaced(path, moved)
             if left is not None and notify is not None:
@@ -615,8 +632,8 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
 
 
 def _drive_folder(p: Plan, path: Path, callback: Callable[[Progress], None] | None,
-                  loggers: Sequence[MetricLogger], notify: Callable[[str], None] | None
-                  ) -> Result:
+                  loggers: Sequence[MetricLogger], notify: Callable[[str], None] | None,
+                  phases: Phases) -> Result:
     """Drive the plan's program with the run folder's hooks (a checkpoint at the end)."""
     from pgjax.distributed import is_primary
     from pgjax.runs import InterruptFlag, RunFolder
@@ -625,7 +642,8 @@ def _drive_folder(p: Plan, path: Path, callback: Callable[[Progress], None] | No
     program, spec = p.program, p.spec
     iterations = program.num_iterations
     if spec.resume is not None:
-        point, last = _resume_point(p, path, notify)
+        with phases("resume point"):
+            point, last = _resume_point(p, path, notify)
         chunk = point.chunk
     else:
         point, last = None, None
@@ -637,7 +655,8 @@ def _drive_folder(p: Plan, path: Path, callback: Callable[[Progress], None] | No
     named = make_loggers(spec, path, p.config, p.num_runs) if is_primary() else []
     folder = RunFolder(path, program, p.built.trainer.steps_per_iteration, every,
                        spec.keep_checkpoints, meta, [*loggers, *named], interrupt)
-    folder.start(point, last)
+    with phases("folder"):
+        folder.start(point, last)
     try:
         with interrupt.installed():
             out, timing = drive(program, p.key, p.hparams, callback, spec.num_chunks,
@@ -648,7 +667,9 @@ def _drive_folder(p: Plan, path: Path, callback: Callable[[Progress], None] | No
                       f"fix the cause and resume with pgjax train --resume {path} "
                       f"(pgjax.train(resume={str(path)!r}))") from exc
     finally:
-        folder.close()
+        with phases("folder"):
+            folder.close()
+    _timed(phases, timing)
     result = Result(out, timing, p.built, p.hparams, p.config, p.combos, p.num_runs,
                     p.batched)
     result.run_dir = path

@@ -35,8 +35,11 @@ changes anything.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import time
 import warnings
+from collections.abc import Iterator
 
 THREEFRY_ENV = "PGJAX_THREEFRY"
 THREEFRY_CHOICES = ("unrolled", "rolled")
@@ -174,3 +177,52 @@ def default_run_devices(num_runs: int, run_batch: int | str | None = None) -> in
     best = max(d for d in range(1, count + 1)
                if num_runs % d == 0 and (num_runs // d) % max(1, group) == 0)
     return best if best > 1 else None
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux's ``/proc``; ``None`` elsewhere): the
+    interpreter's start, the imports and the command line, before pgjax's first line runs."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            started = int(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime", encoding="ascii") as f:
+            return max(0.0, float(f.read().split()[0]) - started)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+class Phases:
+    """Wall seconds of the phases of one command, in the order each was first entered.
+
+    ``with phases("plan"): ...`` adds the block's time to ``"plan"``; ``phases.add(name,
+    seconds)`` adds a time measured elsewhere (``Timing``'s compile and run). A name
+    ``"run: files"`` is a part of phase ``"run"``, not a phase of its own.
+    """
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    def add(self, name: str, seconds: float) -> None:
+        """Add ``seconds`` to phase ``name``."""
+        self.seconds[name] = self.seconds.get(name, 0.0) + float(seconds)
+
+    @contextlib.contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(name, time.perf_counter() - start)
+
+    def line(self, total_s: float) -> str:
+        """One line: the total, each phase (its parts in brackets) and the time no phase
+        covers (``other``)."""
+        parts = []
+        for name, s in self.seconds.items():
+            if ": " in name:
+                continue
+            inner = [f"{k.split(': ', 1)[1]} {v:.2f}" for k, v in self.seconds.items()
+                     if k.startswith(name + ": ")]
+            parts.append(f"{name} {s:.2f}" + (f" ({', '.join(inner)})" if inner else ""))
+        other = total_s - sum(s for name, s in self.seconds.items() if ": " not in name)
+        return f"{total_s:.2f} s wall: " + ", ".join([*parts, f"other {max(0.0, other):.2f}"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -215,12 +216,26 @@ def test_aliased_gridworld_headline_is_the_stochastic_evaluation(
     out = tmp_path / "aliased"
     assert main(["train", "--env", "AliasedGridworld-v0", "--algo", "reinforce", "--steps",
                  "32000", "--set", "num_envs=32", "eval_episodes=20", "--out", str(out),
-                 "--quiet"]) == 0
-    printed = capsys.readouterr().out
+                 "--quiet", "--verbose"]) == 0
+    captured = capsys.readouterr()
+    printed = captured.out
     assert "stochastic return" in printed and "greedy return" in printed
     assert printed.index("stochastic return") < printed.index("greedy return")
     summary = _strict_json(out / "summary.json")
     assert summary["eval_mode"] == "stochastic" and "greedy_eval_mean_return" in summary
+    # --verbose: where the wall time went, every phase in order, and the same in summary.json
+    line = captured.err.strip().splitlines()[-1]
+    match = re.fullmatch(r"pgjax: ([\d.]+) s wall: (.*)", line)
+    assert match, line
+    phases = [part.rsplit(" ", 1) for part in re.sub(r" \([^)]*\)", "", match[2]).split(", ")]
+    names = [name for name, _ in phases]
+    assert names == ["start and import", "plan", "folder", "compile", "run", "evaluation",
+                     "policy export", "summary", "learning curve", "other"], line
+    assert sum(float(s) for _, s in phases) == pytest.approx(float(match[1]), abs=0.05)
+    recorded = summary["phases_s"]
+    assert list(recorded) == [*names[:5], "run: files and checkpoints", *names[5:8]]
+    assert 0 <= recorded["run: files and checkpoints"] <= recorded["run"]
+    assert recorded["compile"] == pytest.approx(summary["compile_s"])
 
 
 def test_final_train_return_skips_iterations_without_finished_episodes() -> None:

@@ -152,3 +152,21 @@ def test_a_backend_started_first_is_reported_once_and_used() -> None:
     out = _fresh(STARTED)
     assert out["devices"] == 1 and out["layout"] is True
     assert len(out["told"]) == (1 if startup.usable_cores() > 1 else 0)
+
+
+def test_phases_line_adds_parts_inside_their_phase_and_names_the_rest() -> None:
+    from pgjax.startup import Phases, process_age_s
+
+    phases = Phases()
+    phases.add("compile", 1.0)
+    phases.add("run", 2.0)
+    phases.add("run: files and checkpoints", 0.5)  # a part of run, not counted again
+    phases.add("compile", 0.25)
+    with phases("plot"):
+        pass
+    assert list(phases.seconds) == ["compile", "run", "run: files and checkpoints", "plot"]
+    line = phases.line(4.0)
+    assert line.startswith("4.00 s wall: compile 1.25, run 2.00 (files and checkpoints "
+                           "0.50), plot 0.00, other 0.75"), line
+    age = process_age_s()
+    assert age is None or 0 < age < 3600  # this process started before the test ran

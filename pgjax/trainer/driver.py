@@ -4,6 +4,7 @@ between them, calls its hooks (the run folder) and stops on non-finite values.""
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -56,6 +57,8 @@ class Timing(NamedTuple):
     run_s: float
     env_steps: float
     env_steps_per_s: float
+    eval_s: float = 0.0  # the final evaluation (``finish``), its compile included
+    hooks_s: float = 0.0  # within ``run_s``: the hooks after each chunk (files, checkpoints)
 
 
 # Metrics the trainer itself reports (episode statistics, step counts) and learner metrics
@@ -264,10 +267,12 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     if done < num_iterations:  # (a resumed run that had ended compiles nothing)
         step = _compile_chunk(program, carry, hparams, chunk)
     compile_s = time.perf_counter() - t0
+    finish = _FinishAhead(program, carry, done < num_iterations and not step.sharded)
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
     start = time.perf_counter()
     offset = 0.0 if resume is None else float(resume.elapsed_s)
     first_done, steps0 = done, _steps_before(chunks, time_axis)
+    hooks_s = 0.0
     while done < num_iterations:
         if step.sharded:
             leaves = jax.device_put(leaves, step.carry_in)
@@ -299,16 +304,58 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
                                      hooks.writes_checkpoints, time_axis == 1)
         if callback is not None:
             callback(progress)
+        t_hooks = time.perf_counter()
         hooks.chunk(record)
+        hooks_s += time.perf_counter() - t_hooks
     jax.block_until_ready(carry)
     run_s = time.perf_counter() - start
     metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
-    eval_returns = to_host(jax.jit(program.finish)(carry))
+    t_eval = time.perf_counter()
+    eval_returns = jax.block_until_ready(to_host(finish(carry)))
+    eval_s = time.perf_counter() - t_eval
     total = float(np.sum(np.asarray(to_host(carry.env_steps))))
     # Spread over several processes, the state comes back whole on each (as numpy).
     state = to_host(carry.learner_state) if multiprocess() else carry.learner_state
     out = program.finalize(TrainOutput(state, metrics, eval_returns))
-    return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9))
+    return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9), eval_s,
+                       hooks_s)
+
+
+class _FinishAhead:
+    """The final evaluation (``program.finish``), compiled in a thread while the chunks
+    run: a single run keeps about one core busy, so the evaluation's compile costs no wall
+    time. ``ahead=False`` (a carry spread over devices or processes, a run that has
+    ended) compiles it when called, as ``jax.jit`` does; so does a carry that no longer
+    fits the compiled program. The program is the one ``jax.jit`` compiles: the returns are
+    the same bits."""
+
+    def __init__(self, program: Trainer | BatchedTrainer, carry: TrainCarry,
+                 ahead: bool) -> None:
+        self.jitted = jax.jit(program.finish)
+        self.compiled: Any = None
+        self.thread: threading.Thread | None = None
+        if ahead and not multiprocess():
+            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+                x.shape, x.dtype, sharding=getattr(x, "sharding", None)), carry)
+            self.thread = threading.Thread(target=self._compile, args=(shapes,), daemon=True,
+                                           name="pgjax-compile-finish")
+            self.thread.start()
+
+    def _compile(self, shapes: Any) -> None:
+        try:
+            self.compiled = self.jitted.lower(shapes).compile()
+        except Exception:  # noqa: BLE001 (compiled again, and any error raised, when called)
+            self.compiled = None
+
+    def __call__(self, carry: TrainCarry) -> Any:
+        if self.thread is not None:
+            self.thread.join()
+        if self.compiled is not None:
+            try:
+                return self.compiled(carry)
+            except (TypeError, ValueError):  # the carry is laid out otherwise now
+                pass
+        return self.jitted(carry)
 
 
 class _CompiledChunk(NamedTuple):
