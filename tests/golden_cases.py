@@ -38,7 +38,8 @@ HERE = Path(__file__).resolve().parent
 GOLDEN = HERE / "golden"
 # A run folder of the reference commit, stopped after chunk 2 of 4 (the "resume" case).
 OLD_FOLDER = GOLDEN / "ppo-stopped-after-chunk-2-of-4.tar.gz"
-TIMING_KEYS = ("compile_s", "run_s", "env_steps_per_s", "elapsed_s")
+TIMING_KEYS = ("compile_s", "run_s", "env_steps_per_s", "elapsed_s", "eval_s", "hooks_s",
+               "phases_s")
 
 # Small budgets: every case compiles in seconds.
 PPO = dict(num_envs=4, num_steps=32, total_steps=4 * 4 * 32, num_minibatches=2,

@@ -4,7 +4,6 @@ between them, calls its hooks (the run folder) and stops on non-finite values.""
 from __future__ import annotations
 
 import math
-import threading
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -267,7 +266,6 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     if done < num_iterations:  # (a resumed run that had ended compiles nothing)
         step = _compile_chunk(program, carry, hparams, chunk)
     compile_s = time.perf_counter() - t0
-    finish = _FinishAhead(program, carry, done < num_iterations and not step.sharded)
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
     start = time.perf_counter()
     offset = 0.0 if resume is None else float(resume.elapsed_s)
@@ -276,7 +274,8 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     while done < num_iterations:
         if step.sharded:
             leaves = jax.device_put(leaves, step.carry_in)
-        leaves, metrics = step.run(leaves, hparams_leaves, jnp.asarray(done, jnp.int32))
+        leaves, metrics, finite = step.run(leaves, hparams_leaves,
+                                           jnp.asarray(done, jnp.int32))
         carry = jax.tree.unflatten(step.carry_def, leaves)
         host = {k: np.asarray(v) for k, v in to_host(metrics).items()}
         if done + chunk > num_iterations:
@@ -297,7 +296,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         )
         record = Chunk(before, done, carry, host, progress)
         if stop_on_nonfinite:
-            report = nonfinite_report(host, np.asarray(to_host(step.finite(carry))), before,
+            report = nonfinite_report(host, np.asarray(to_host(finite)), before,
                                       time_axis, program.nan_only)
             if report is not None:
                 raise NonFiniteError(report, hooks.nonfinite(record, report),
@@ -311,7 +310,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     run_s = time.perf_counter() - start
     metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
     t_eval = time.perf_counter()
-    eval_returns = jax.block_until_ready(to_host(finish(carry)))
+    eval_returns = jax.block_until_ready(to_host(jax.jit(program.finish)(carry)))
     eval_s = time.perf_counter() - t_eval
     total = float(np.sum(np.asarray(to_host(carry.env_steps))))
     # Spread over several processes, the state comes back whole on each (as numpy).
@@ -321,51 +320,13 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
                        hooks_s)
 
 
-class _FinishAhead:
-    """The final evaluation (``program.finish``), compiled in a thread while the chunks
-    run: a single run keeps about one core busy, so the evaluation's compile costs no wall
-    time. ``ahead=False`` (a carry spread over devices or processes, a run that has
-    ended) compiles it when called, as ``jax.jit`` does; so does a carry that no longer
-    fits the compiled program. The program is the one ``jax.jit`` compiles: the returns are
-    the same bits."""
-
-    def __init__(self, program: Trainer | BatchedTrainer, carry: TrainCarry,
-                 ahead: bool) -> None:
-        self.jitted = jax.jit(program.finish)
-        self.compiled: Any = None
-        self.thread: threading.Thread | None = None
-        if ahead and not multiprocess():
-            shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
-                x.shape, x.dtype, sharding=getattr(x, "sharding", None)), carry)
-            self.thread = threading.Thread(target=self._compile, args=(shapes,), daemon=True,
-                                           name="pgjax-compile-finish")
-            self.thread.start()
-
-    def _compile(self, shapes: Any) -> None:
-        try:
-            self.compiled = self.jitted.lower(shapes).compile()
-        except Exception:  # noqa: BLE001 (compiled again, and any error raised, when called)
-            self.compiled = None
-
-    def __call__(self, carry: TrainCarry) -> Any:
-        if self.thread is not None:
-            self.thread.join()
-        if self.compiled is not None:
-            try:
-                return self.compiled(carry)
-            except (TypeError, ValueError):  # the carry is laid out otherwise now
-                pass
-        return self.jitted(carry)
-
-
 class _CompiledChunk(NamedTuple):
     """The compiled chunk of a run and what calling it needs."""
 
-    run: Any  # run(leaves, hparams_leaves, start) -> (leaves, metrics)
+    run: Any  # run(leaves, hparams_leaves, start) -> (leaves, metrics, finite)
     carry_def: Any
     carry_in: Any  # the input sharding of the carry's leaves
     sharded: bool
-    finite: Any  # finite(carry) -> [] or [runs] bools
 
 
 def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams: Any,
@@ -380,10 +341,12 @@ def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams
     limit = num_iterations if num_iterations % chunk else None
 
     def run_flat(leaves: list[Array], h: list[Array], i0: Array
-                 ) -> tuple[list[Array], Metrics]:
+                 ) -> tuple[list[Array], Metrics, Array]:
         c, m = program.run(jax.tree.unflatten(carry_def, leaves),
                            jax.tree.unflatten(hparams_def, h), chunk, start=i0, limit=limit)
-        return jax.tree.leaves(c), m
+        # whether each run's state is finite at the chunk's end, in the same program: a
+        # second program would be compiled during the first chunks and dispatched after each
+        return jax.tree.leaves(c), m, _finite_per_run(program, c)
 
     try:
         lowered = jax.jit(run_flat).lower(leaves, hparams_leaves, jnp.zeros((), jnp.int32))
@@ -401,8 +364,7 @@ def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams
     # On a mesh the partitioner may lay the carry out otherwise than it came in: every
     # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
     sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
-    return _CompiledChunk(compiled, carry_def, compiled.input_shardings[0][0], sharded,
-                          jax.jit(lambda c: _finite_per_run(program, c)))
+    return _CompiledChunk(compiled, carry_def, compiled.input_shardings[0][0], sharded)
 
 
 def _steps_before(chunks: list[dict[str, np.ndarray]], time_axis: int) -> float:
