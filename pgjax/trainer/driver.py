@@ -4,6 +4,7 @@ between them, calls its hooks (the run folder) and stops on non-finite values.""
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -258,13 +259,17 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
                           "compile"))
     # The initial state is ready before the chunks are compiled and dispatched, so
     # compile_s is compile time and no chunk waits on the pool for its inputs.
-    if resume is None:
-        carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
+    finish: Callable[[TrainCarry], Any] = jax.jit(program.finish)
+    if resume is None and program.layout is None and not multiprocess():
+        carry, step, finish = _compile_start(program, key, hparams, chunk)
     else:
-        carry = resume.carry
+        if resume is None:
+            carry = jax.block_until_ready(jax.jit(program.init)(key, hparams))
+        else:
+            carry = resume.carry
+        if done < num_iterations:  # (a resumed run that had ended compiles nothing)
+            step = _compile_chunk(program, carry, hparams, chunk)
     leaves, hparams_leaves = jax.tree.leaves(carry), jax.tree.leaves(hparams)
-    if done < num_iterations:  # (a resumed run that had ended compiles nothing)
-        step = _compile_chunk(program, carry, hparams, chunk)
     compile_s = time.perf_counter() - t0
     chunks: list[dict[str, np.ndarray]] = [] if resume is None else [dict(resume.metrics)]
     start = time.perf_counter()
@@ -310,7 +315,7 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     run_s = time.perf_counter() - start
     metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
     t_eval = time.perf_counter()
-    eval_returns = jax.block_until_ready(to_host(jax.jit(program.finish)(carry)))
+    eval_returns = jax.block_until_ready(to_host(finish(carry)))
     eval_s = time.perf_counter() - t_eval
     total = float(np.sum(np.asarray(to_host(carry.env_steps))))
     # Spread over several processes, the state comes back whole on each (as numpy).
@@ -318,6 +323,45 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     out = program.finalize(TrainOutput(state, metrics, eval_returns))
     return out, Timing(compile_s, run_s, total, (total - steps0) / max(run_s, 1e-9), eval_s,
                        hooks_s)
+
+
+def _compile_start(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any, chunk: int
+                   ) -> tuple[TrainCarry, _CompiledChunk, Callable[[TrainCarry], Any]]:
+    """The initial carry, the compiled chunk and the compiled final evaluation of a new
+    run on one device, compiled side by side: the chunk from the initial state's shapes on
+    this thread, the initial state's program and then the evaluation's on another (XLA
+    compiles without Python's lock, so on two cores the three cost about the chunk's
+    time). The programs are those ``jax.jit`` compiles from the values: the same bits."""
+    lowered = jax.jit(program.init).lower(key, hparams)
+    shapes = lowered.out_info
+    side: dict[str, Any] = {}
+
+    def compile_side() -> None:
+        try:
+            side["init"] = lowered.compile()
+            side["finish"] = jax.jit(program.finish).lower(shapes).compile()
+        except Exception as exc:  # noqa: BLE001 (raised on the calling thread)
+            side["error"] = exc
+
+    thread = threading.Thread(target=compile_side, daemon=True, name="pgjax-compile")
+    thread.start()
+    try:
+        step = _compile_chunk(program, shapes, hparams, chunk)
+    finally:
+        thread.join()
+    if "error" in side:
+        raise side["error"]
+    carry = jax.block_until_ready(side["init"](key, hparams))
+    compiled_finish = side["finish"]
+    jitted_finish = jax.jit(program.finish)
+
+    def finish(c: TrainCarry) -> Any:
+        try:
+            return compiled_finish(c)
+        except (TypeError, ValueError):  # a carry laid out otherwise than its shapes said
+            return jitted_finish(c)
+
+    return carry, step, finish
 
 
 class _CompiledChunk(NamedTuple):
@@ -363,7 +407,8 @@ def _compile_chunk(program: Trainer | BatchedTrainer, carry: TrainCarry, hparams
     compiled = lowered.compile()
     # On a mesh the partitioner may lay the carry out otherwise than it came in: every
     # chunk takes it as the compiled chunk wants it (nothing moves when it already is).
-    sharded = any(len(x.sharding.device_set) > 1 for x in leaves if hasattr(x, "sharding"))
+    sharded = any(len(x.sharding.device_set) > 1 for x in leaves
+                  if getattr(x, "sharding", None) is not None)
     return _CompiledChunk(compiled, carry_def, compiled.input_shardings[0][0], sharded)
 
 
