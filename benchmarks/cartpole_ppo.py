@@ -1,12 +1,16 @@
-"""PPO on CartPole-v1: pgjax against Stable-Baselines3 and rejax on one configuration.
+"""PPO on CartPole-v1: pgjax against Stable-Baselines3, rejax and PureJaxRL on one configuration.
 
 Every system trains 4 envs x 128 steps, 500,000 steps, 4 epochs, 4 minibatches, lr 2.5e-4
 annealed, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value coefficient 0.5, max
 grad norm 0.5, separate 64x64 tanh actor and critic. Peers run in their own virtual
 environments (``benchmarks/peers/setup.sh``); a peer that is not installed gets a row with
-``status: unavailable``, and ``--quick`` skips the peers. pgjax also runs 1, 8 and 64
-seeds under vmap, the raw CartPole step throughput at 1, 64, 1024 and 16,384 parallel
-environments, and what bounds its speed here (``ceilings``). The single-seed runs of all
+``status: unavailable``, and ``--quick`` skips the peers. PureJaxRL's ``ppo.py`` runs on its
+own configuration, which is the shared one. pgjax also runs 1, 8 and 64 seeds under vmap,
+8 seeds with the default devices (every core) against one device, each in a fresh process
+(``default_devices_rows``: the speed ratio, and whether the final parameters are bitwise
+equal), the raw CartPole step throughput at 1, 64, 1024 and 16,384 parallel
+environments, and what bounds its speed here (``ceilings``; the last ceiling row is the
+rollout plus the update, and the single-seed run's fraction of it). The single-seed runs of all
 systems are repeated ``--repeats`` times, interleaved, and the median is reported: timings
 on a shared 2-core machine vary by about 10% from run to run. ``--compare-ref GITREF`` also
 times the single-seed run of pgjax at another commit (checked out in a temporary git
@@ -378,6 +382,78 @@ def ceilings(cfg: dict) -> list[dict]:
     return rows
 
 
+# One run of 8 seeds with pgjax's default devices, in a fresh process (the host device
+# count is chosen before JAX's backend starts, so it cannot follow the single-seed runs in
+# the benchmark's own process); argv: the configuration as JSON, the seeds. Prints its row.
+SEEDS_CHILD = """
+import hashlib, json, sys
+
+import jax
+import numpy as np
+
+import pgjax
+
+cfg, seeds = json.loads(sys.argv[1]), int(sys.argv[2])
+settings = {**{k: v for k, v in cfg.items() if k != "seed"}, "hidden_sizes": (64, 64)}
+result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], num_seeds=seeds,
+                     callback=lambda p: None, num_chunks=50, **settings)
+digest = hashlib.sha256()
+for leaf in jax.tree.leaves(result.state.params):
+    digest.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+print(json.dumps({"devices": len(jax.devices()), "compile_s": result.timing["compile_s"],
+                  "wall_s": result.timing["run_s"],
+                  "env_steps_per_s": result.timing["env_steps_per_s"],
+                  "final_return": float(np.mean(result.eval_returns)),
+                  "params_sha256": digest.hexdigest()}))
+"""
+
+
+def default_devices_rows(cfg: dict, seeds: int = 8) -> list[dict]:
+    """``seeds`` seeds as a user runs them (no device flags: pgjax spreads them over every
+    core) and on one device (``PGJAX_HOST_DEVICES=off``), each in a fresh process: their
+    steps/s, the ratio, and whether the final parameters are bitwise equal."""
+    rows = []
+    for label, value in (("default devices", None), ("one device", "off")):
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("PGJAX_HOST_DEVICES", "XLA_FLAGS")}
+        if value is not None:
+            env["PGJAX_HOST_DEVICES"] = value
+        proc = subprocess.run([sys.executable, "-c", SEEDS_CHILD, json.dumps(cfg), str(seeds)],
+                              capture_output=True, text=True, env=env, timeout=3600)
+        if proc.returncode != 0:
+            raise RuntimeError(f"the {label} run of {seeds} seeds failed:\n{proc.stderr[-3000:]}")
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        rows.append({"system": "pgjax " + pgjax.__version__,
+                     "task": f"CartPole-v1 PPO ({seeds} seeds, {label}, a fresh process)",
+                     "config": {**cfg, "seeds": seeds,
+                                "PGJAX_HOST_DEVICES": value or "unset (auto)"}, **row})
+    rows[0]["speedup_over_one_device"] = (rows[0]["env_steps_per_s"]
+                                          / rows[1]["env_steps_per_s"])
+    rows[0]["params_bitwise_equal_to_one_device"] = (rows[0]["params_sha256"]
+                                                     == rows[1]["params_sha256"])
+    return rows
+
+
+def ceiling_total(rows: list[dict], single: dict, peers: dict[str, dict]) -> dict:
+    """The rollout and the update of one iteration together (the sum of their times):
+    what one single-seed iteration costs without anything else, and the single-seed run's
+    fraction of it."""
+    parts = {r["task"].rsplit(": ", 1)[1]: r for r in rows}
+    ms = parts["rollout only"]["ms_per_iteration"] + parts["update only"]["ms_per_iteration"]
+    steps = single["config"]["num_envs"] * single["config"]["num_steps"]
+    ceiling = steps / (ms / 1e3)
+    row = {"system": single["system"], "task": "CartPole-v1 PPO ceiling: rollout + update",
+           "config": parts["rollout only"]["config"],
+           "compile_s": sum(parts[k]["compile_s"] for k in ("rollout only", "update only")),
+           "wall_s": sum(parts[k]["wall_s"] for k in ("rollout only", "update only")),
+           "ms_per_iteration": ms, "env_steps_per_s": ceiling,
+           "single_seed_fraction_of_ceiling": single["env_steps_per_s"] / ceiling}
+    for name, peer in peers.items():
+        if peer.get("env_steps_per_s"):
+            row[f"single_seed_over_{name}"] = single["env_steps_per_s"] / peer["env_steps_per_s"]
+    return row
+
+
 def median_run(runs: list[dict]) -> dict:
     """The run with the median steps/s, with every run's steps/s kept."""
     timed = sorted((r for r in runs if r.get("env_steps_per_s")),
@@ -435,7 +511,9 @@ def main() -> None:
         cfg.update(total_steps=16_384, eval_episodes=5)
     task = "CartPole-v1 PPO"
     peers = {"sb3": ("sb3_cartpole.py", PEERS / ".venv-sb3" / "bin" / "python"),
-             "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python")}
+             "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python"),
+             "purejaxrl": ("purejaxrl_cartpole.py",
+                           PEERS / ".venv-purejaxrl" / "bin" / "python")}
     runs: dict[str, list[dict]] = {"pgjax": [], "ref": [], **{name: [] for name in peers}}
     with contextlib.ExitStack() as stack:
         checkout = None
@@ -462,16 +540,29 @@ def main() -> None:
                      "config": {**cfg, "seeds": seeds}})
         print(f"pgjax x{seeds} seeds: {r['env_steps_per_s']:,.0f} steps/s, "
               f"{r['seeds_reaching_475']}/{seeds} seeds >= 475")
+    if not args.quick:  # two fresh processes compiling 8 seeds: tests/test_startup.py
+        for row in default_devices_rows(cfg):  # checks the same in CI
+            rows.append(row)
+            print(f"pgjax x8 seeds, {row['config']['PGJAX_HOST_DEVICES']}: "
+                  f"{row['env_steps_per_s']:,.0f} steps/s on {row['devices']} device(s)")
+        print(f"8 seeds, default over one device: {rows[-2]['speedup_over_one_device']:.2f}x, "
+              f"bitwise {rows[-2]['params_bitwise_equal_to_one_device']}")
     for n in (1, 1024) if args.quick else (1, 64, 1024, 16_384):  # one program per size
         steps = 256 if args.quick else 2048
         rows.append(raw_throughput(n, max(16, steps // max(1, n // 1024))))
         print(f"raw CartPole x{n}: {rows[-1]['env_steps_per_s']:,.0f} steps/s")
-    for row in ceilings(cfg):
+    parts = ceilings(cfg)
+    parts.append(ceiling_total(parts, rows[0], {name: rows[1 + i]
+                                                for i, name in enumerate(peers)}))
+    for row in parts:
         rows.append(row)
         print(f"{row['task']}: {row['ms_per_iteration']:.3f} ms per iteration, at most "
               f"{row['env_steps_per_s']:,.0f} steps/s")
+    print(f"single seed: {parts[-1]['single_seed_fraction_of_ceiling']:.0%} of the ceiling"
+          + "".join(f", {v:.2f}x {k.split('_over_')[1]}" for k, v in parts[-1].items()
+                    if k.startswith("single_seed_over_")))
     base = rows[0]["env_steps_per_s"]
-    for row in rows[1:3]:
+    for row in rows[1:1 + len(peers)]:
         if row.get("env_steps_per_s"):
             row["pgjax_speedup"] = base / row["env_steps_per_s"]
     for row in rows:  # one schema for every row; None where a number does not apply
@@ -482,9 +573,9 @@ def main() -> None:
 
 
 def plot(rows: list[dict], out: Path) -> None:
-    """Return against wall time of the three single-seed systems (log time axis)."""
+    """Return against wall time of the single-seed systems (log time axis)."""
     curves = {}
-    for row in rows[:3]:
+    for row in rows[:4]:
         pts = row.get("curve")
         if pts:
             arr = np.asarray([(p[0], p[-1]) for p in pts], np.float64)

@@ -1,0 +1,70 @@
+"""PureJaxRL's ``ppo.py`` on gymnax's CartPole-v1, on its own configuration.
+
+Run by ``benchmarks/cartpole_ppo.py`` in its own environment (``.venv-purejaxrl``, made by
+``benchmarks/peers/setup.sh``, which also puts PureJaxRL's ``ppo.py`` and ``wrappers.py``
+in ``benchmarks/peers/.purejaxrl/``); prints one JSON row. PureJaxRL's configuration is
+the shared one of the benchmark (4 envs x 128 steps, 500,000 steps, 4 epochs of 4
+minibatches, lr 2.5e-4 annealed, gamma 0.99, lambda 0.95, clip 0.2, entropy 0.01, value
+0.5, grad norm 0.5, 64x64 tanh actor and critic); ``DEBUG`` is off (its per-step host
+callback would time the printing).
+
+The whole run is one ``jit`` (PureJaxRL's way: no progress between chunks), compiled
+ahead and timed on its second call, as PureJaxRL's own speed figures are measured.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+SOURCE = Path(__file__).resolve().parent / ".purejaxrl"
+
+
+def main() -> None:
+    cfg = json.loads(sys.argv[1])
+    sys.path.insert(0, str(SOURCE))  # ppo.py imports its wrappers as a top-level module
+    import jax
+    import numpy as np
+    from ppo import make_train
+
+    config = {
+        "LR": cfg["learning_rate"], "NUM_ENVS": cfg["num_envs"], "NUM_STEPS": cfg["num_steps"],
+        "TOTAL_TIMESTEPS": cfg["total_steps"], "UPDATE_EPOCHS": cfg["num_epochs"],
+        "NUM_MINIBATCHES": cfg["num_minibatches"], "GAMMA": cfg["gamma"],
+        "GAE_LAMBDA": cfg["gae_lambda"], "CLIP_EPS": cfg["clip_eps"],
+        "ENT_COEF": cfg["entropy_coef"], "VF_COEF": cfg["value_coef"],
+        "MAX_GRAD_NORM": cfg["max_grad_norm"], "ACTIVATION": "tanh",
+        "ENV_NAME": "CartPole-v1", "ANNEAL_LR": True, "DEBUG": False,
+    }
+    key = jax.random.PRNGKey(cfg["seed"])
+    t0 = time.perf_counter()
+    compiled = jax.jit(make_train(dict(config))).lower(key).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(key))  # first call: buffers allocated
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(key))
+    wall = time.perf_counter() - t1
+    info = out["metrics"]
+    done = np.asarray(info["returned_episode"])  # [updates, steps, envs]
+    returns = np.asarray(info["returned_episode_returns"])
+    ended = done.sum(axis=(1, 2))  # the mean return of the episodes ended in each update
+    with np.errstate(invalid="ignore", divide="ignore"):
+        curve = np.where(ended > 0, np.where(done, returns, 0.0).sum(axis=(1, 2)) / ended,
+                         np.nan)
+    steps = int(curve.shape[0]) * cfg["num_envs"] * cfg["num_steps"]
+    hit = np.flatnonzero(curve >= 475)
+    finite = curve[np.isfinite(curve)]
+    print(json.dumps({
+        "system": "PureJaxRL ppo.py", "compile_s": compile_s, "wall_s": wall,
+        "env_steps_per_s": steps / wall,
+        "time_to_475_s": None if not hit.size else float((hit[0] + 1) / len(curve) * wall),
+        "final_return": float(finite[-1]) if finite.size else None,
+        "curve": [((i + 1) / len(curve) * wall, int((i + 1) * steps / len(curve)), float(r))
+                  for i, r in enumerate(curve) if np.isfinite(r)],
+    }))
+
+
+if __name__ == "__main__":
+    main()
