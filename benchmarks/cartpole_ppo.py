@@ -64,9 +64,10 @@ def pgjax_trainer(cfg: dict) -> tuple[Trainer, ActorCriticHParams]:
     return pgjax.make_trainer("CartPole-v1", "ppo", **pgjax_settings(cfg))
 
 
-def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
+def run_pgjax(cfg: dict, num_seeds: int | None, progress: bool = True) -> dict:
     """One training run (``num_seeds=None``), the batched path with one run (``1``) or
-    ``num_seeds`` seeds under vmap, reporting progress in 50 chunks."""
+    ``num_seeds`` seeds under vmap, reporting progress in 50 chunks (``progress=False``:
+    one run without a callback, so one compiled chunk and no report, as PureJaxRL runs)."""
     points: list[tuple[float, int, float]] = []
     per_iteration = cfg["num_envs"] * cfg["num_steps"]
 
@@ -75,6 +76,13 @@ def run_pgjax(cfg: dict, num_seeds: int | None) -> dict:
             return
         points.append((p.elapsed_s, p.iteration * per_iteration, p.recent_return))
 
+    if not progress:
+        result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], **pgjax_settings(cfg))
+        returns = np.asarray(result.eval_returns)
+        return {"system": "pgjax " + pgjax.__version__,
+                "compile_s": result.timing["compile_s"], "wall_s": result.timing["run_s"],
+                "env_steps_per_s": result.timing["env_steps_per_s"], "time_to_475_s": None,
+                "final_return": float(returns.mean())}
     if num_seeds == 1:
         # BatchedTrainer with one run computes it unbatched and adds the run axis (vmap
         # over a batch of one is slower); this row checks that path costs nothing.
@@ -434,10 +442,12 @@ def default_devices_rows(cfg: dict, seeds: int = 8) -> list[dict]:
     return rows
 
 
-def ceiling_total(rows: list[dict], single: dict, peers: dict[str, dict]) -> dict:
+def ceiling_total(rows: list[dict], single: dict, peers: dict[str, dict], one_chunk: dict
+                  ) -> dict:
     """The rollout and the update of one iteration together (the sum of their times):
-    what one single-seed iteration costs without anything else, and the single-seed run's
-    fraction of it."""
+    what one single-seed iteration costs without anything else; the single-seed run's
+    fraction of it and its ratio to each peer, with progress reports (``single``) and as
+    one chunk without them (``one_chunk``, as PureJaxRL runs)."""
     parts = {r["task"].rsplit(": ", 1)[1]: r for r in rows}
     ms = parts["rollout only"]["ms_per_iteration"] + parts["update only"]["ms_per_iteration"]
     steps = single["config"]["num_envs"] * single["config"]["num_steps"]
@@ -448,9 +458,12 @@ def ceiling_total(rows: list[dict], single: dict, peers: dict[str, dict]) -> dic
            "wall_s": sum(parts[k]["wall_s"] for k in ("rollout only", "update only")),
            "ms_per_iteration": ms, "env_steps_per_s": ceiling,
            "single_seed_fraction_of_ceiling": single["env_steps_per_s"] / ceiling}
+    row["one_chunk_fraction_of_ceiling"] = one_chunk["env_steps_per_s"] / ceiling
     for name, peer in peers.items():
         if peer.get("env_steps_per_s"):
             row[f"single_seed_over_{name}"] = single["env_steps_per_s"] / peer["env_steps_per_s"]
+            row[f"one_chunk_over_{name}"] = (one_chunk["env_steps_per_s"]
+                                             / peer["env_steps_per_s"])
     return row
 
 
@@ -478,6 +491,10 @@ def interleaved_runs(cfg: dict, repeats: int, quick: bool, peers: dict, runs: di
         print(f"[{i + 1}/{repeats}] pgjax: {pg['env_steps_per_s']:,.0f} steps/s, compile "
               f"{pg['compile_s']:.1f}s, greedy {pg['final_return']:.1f}, time to 475 "
               f"{pg['time_to_475_s']}")
+        one = run_pgjax(cfg, None, progress=False)
+        runs["pgjax_one_chunk"].append(one)
+        print(f"[{i + 1}/{repeats}] pgjax, one chunk: {one['env_steps_per_s']:,.0f} steps/s, "
+              f"compile {one['compile_s']:.1f}s")
         for name, (script, python) in peers.items():
             if quick:  # smoke runs check pgjax's rows only
                 row = {"status": "skipped", "reason": "--quick"}
@@ -514,7 +531,8 @@ def main() -> None:
              "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python"),
              "purejaxrl": ("purejaxrl_cartpole.py",
                            PEERS / ".venv-purejaxrl" / "bin" / "python")}
-    runs: dict[str, list[dict]] = {"pgjax": [], "ref": [], **{name: [] for name in peers}}
+    runs: dict[str, list[dict]] = {"pgjax": [], "pgjax_one_chunk": [], "ref": [],
+                                   **{name: [] for name in peers}}
     with contextlib.ExitStack() as stack:
         checkout = None
         if args.compare_ref:
@@ -529,6 +547,10 @@ def main() -> None:
         row.setdefault("wall_s", None)
         row.setdefault("env_steps_per_s", None)
         rows.append({**row, "task": task, "config": cfg})
+    one_chunk = {**median_run(runs["pgjax_one_chunk"]),
+                 "task": task + " (one chunk, no progress reports: PureJaxRL's way)",
+                 "config": cfg}
+    rows.append(one_chunk)
     if checkout is not None:
         rows.extend(compare_rows(args.compare_ref, checkout.commit, cfg, runs["pgjax"],
                                  runs["ref"]))
@@ -553,14 +575,15 @@ def main() -> None:
         print(f"raw CartPole x{n}: {rows[-1]['env_steps_per_s']:,.0f} steps/s")
     parts = ceilings(cfg)
     parts.append(ceiling_total(parts, rows[0], {name: rows[1 + i]
-                                                for i, name in enumerate(peers)}))
+                                                for i, name in enumerate(peers)}, one_chunk))
     for row in parts:
         rows.append(row)
         print(f"{row['task']}: {row['ms_per_iteration']:.3f} ms per iteration, at most "
               f"{row['env_steps_per_s']:,.0f} steps/s")
-    print(f"single seed: {parts[-1]['single_seed_fraction_of_ceiling']:.0%} of the ceiling"
-          + "".join(f", {v:.2f}x {k.split('_over_')[1]}" for k, v in parts[-1].items()
-                    if k.startswith("single_seed_over_")))
+    for mode in ("single_seed", "one_chunk"):
+        print(f"{mode}: {parts[-1][mode + '_fraction_of_ceiling']:.0%} of the ceiling"
+              + "".join(f", {v:.2f}x {k.split('_over_')[1]}" for k, v in parts[-1].items()
+                        if k.startswith(mode + "_over_")))
     base = rows[0]["env_steps_per_s"]
     for row in rows[1:1 + len(peers)]:
         if row.get("env_steps_per_s"):

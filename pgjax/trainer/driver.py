@@ -276,13 +276,25 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
     offset = 0.0 if resume is None else float(resume.elapsed_s)
     first_done, steps0 = done, _steps_before(chunks, time_axis)
     hooks_s = 0.0
-    while done < num_iterations:
+    # In one process the next chunk is dispatched before this one's host work (metrics to
+    # the host, progress, files, checkpoints), so the device never waits for it; a chunk
+    # in flight when the run stops (an interrupt, a non-finite state) is dropped. Several
+    # processes keep one chunk at a time: the hooks' collectives stay in order.
+    ahead = not multiprocess()
+
+    def dispatch(leaves: list[Array], at: int) -> tuple[list[Array], Metrics, Array]:
         if step.sharded:
             leaves = jax.device_put(leaves, step.carry_in)
-        leaves, metrics, finite = step.run(leaves, hparams_leaves,
-                                           jnp.asarray(done, jnp.int32))
+        return step.run(leaves, hparams_leaves, jnp.asarray(at, jnp.int32))  # type: ignore
+
+    pending = dispatch(leaves, done) if done < num_iterations else None
+    while pending is not None:
+        leaves, chunk_metrics, finite = pending
+        pending = None
+        if ahead and done + chunk < num_iterations:
+            pending = dispatch(leaves, done + chunk)
         carry = jax.tree.unflatten(step.carry_def, leaves)
-        host = {k: np.asarray(v) for k, v in to_host(metrics).items()}
+        host = {k: np.asarray(v) for k, v in to_host(chunk_metrics).items()}
         if done + chunk > num_iterations:
             valid = num_iterations - done
             host = {k: np.take(v, np.arange(valid), axis=time_axis) for k, v in host.items()}
@@ -311,9 +323,12 @@ def _drive(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any,
         t_hooks = time.perf_counter()
         hooks.chunk(record)
         hooks_s += time.perf_counter() - t_hooks
+        if not ahead and done < num_iterations:
+            pending = dispatch(leaves, done)
     jax.block_until_ready(carry)
     run_s = time.perf_counter() - start
-    metrics = {k: np.concatenate([c[k] for c in chunks], axis=time_axis) for k in chunks[0]}
+    metrics: dict[str, Any] = {k: np.concatenate([c[k] for c in chunks], axis=time_axis)
+                               for k in chunks[0]}
     t_eval = time.perf_counter()
     eval_returns = jax.block_until_ready(to_host(finish(carry)))
     eval_s = time.perf_counter() - t_eval
