@@ -416,29 +416,39 @@ print(json.dumps({"devices": len(jax.devices()), "compile_s": result.timing["com
 """
 
 
-def default_devices_rows(cfg: dict, seeds: int = 8) -> list[dict]:
+def default_devices_rows(cfg: dict, seeds: int = 8, repeats: int = 3) -> list[dict]:
     """``seeds`` seeds as a user runs them (no device flags: pgjax spreads them over every
-    core) and on one device (``PGJAX_HOST_DEVICES=off``), each in a fresh process: their
-    steps/s, the ratio, and whether the final parameters are bitwise equal."""
+    core) and on one device (``PGJAX_HOST_DEVICES=off``), each in a fresh process,
+    ``repeats`` pairs interleaved: the median steps/s of each, the ratio of the medians and
+    of each pair, and whether the final parameters are bitwise equal."""
+    runs: dict[str, list[dict]] = {"default devices": [], "one device": []}
+    for _ in range(repeats):
+        for label, value in (("default devices", None), ("one device", "off")):
+            env = {k: v for k, v in os.environ.items()
+                   if k not in ("PGJAX_HOST_DEVICES", "XLA_FLAGS")}
+            if value is not None:
+                env["PGJAX_HOST_DEVICES"] = value
+            proc = subprocess.run([sys.executable, "-c", SEEDS_CHILD, json.dumps(cfg),
+                                   str(seeds)], capture_output=True, text=True, env=env,
+                                  timeout=3600)
+            if proc.returncode != 0:
+                raise RuntimeError(f"the {label} run of {seeds} seeds failed:\n"
+                                   f"{proc.stderr[-3000:]}")
+            runs[label].append(json.loads(proc.stdout.strip().splitlines()[-1]))
     rows = []
     for label, value in (("default devices", None), ("one device", "off")):
-        env = {k: v for k, v in os.environ.items()
-               if k not in ("PGJAX_HOST_DEVICES", "XLA_FLAGS")}
-        if value is not None:
-            env["PGJAX_HOST_DEVICES"] = value
-        proc = subprocess.run([sys.executable, "-c", SEEDS_CHILD, json.dumps(cfg), str(seeds)],
-                              capture_output=True, text=True, env=env, timeout=3600)
-        if proc.returncode != 0:
-            raise RuntimeError(f"the {label} run of {seeds} seeds failed:\n{proc.stderr[-3000:]}")
-        row = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append({"system": "pgjax " + pgjax.__version__,
                      "task": f"CartPole-v1 PPO ({seeds} seeds, {label}, a fresh process)",
                      "config": {**cfg, "seeds": seeds,
-                                "PGJAX_HOST_DEVICES": value or "unset (auto)"}, **row})
+                                "PGJAX_HOST_DEVICES": value or "unset (auto)"},
+                     **median_run(runs[label])})
     rows[0]["speedup_over_one_device"] = (rows[0]["env_steps_per_s"]
                                           / rows[1]["env_steps_per_s"])
-    rows[0]["params_bitwise_equal_to_one_device"] = (rows[0]["params_sha256"]
-                                                     == rows[1]["params_sha256"])
+    rows[0]["speedup_per_pair"] = [a["env_steps_per_s"] / b["env_steps_per_s"] for a, b in
+                                   zip(runs["default devices"], runs["one device"],
+                                       strict=True)]
+    digests = {r["params_sha256"] for label in runs for r in runs[label]}
+    rows[0]["params_bitwise_equal_to_one_device"] = len(digests) == 1
     return rows
 
 
