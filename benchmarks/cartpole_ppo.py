@@ -392,7 +392,8 @@ def ceilings(cfg: dict) -> list[dict]:
 
 # One run of 8 seeds with pgjax's default devices, in a fresh process (the host device
 # count is chosen before JAX's backend starts, so it cannot follow the single-seed runs in
-# the benchmark's own process); argv: the configuration as JSON, the seeds. Prints its row.
+# the benchmark's own process); argv: pgjax's settings (``pgjax_settings``) as JSON, the
+# seed, the seeds. Prints its row.
 SEEDS_CHILD = """
 import hashlib, json, sys
 
@@ -401,9 +402,8 @@ import numpy as np
 
 import pgjax
 
-cfg, seeds = json.loads(sys.argv[1]), int(sys.argv[2])
-settings = {**{k: v for k, v in cfg.items() if k != "seed"}, "hidden_sizes": (64, 64)}
-result = pgjax.train("CartPole-v1", "ppo", seed=cfg["seed"], num_seeds=seeds,
+settings, seed, seeds = json.loads(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+result = pgjax.train("CartPole-v1", "ppo", seed=seed, num_seeds=seeds,
                      callback=lambda p: None, num_chunks=50, **settings)
 digest = hashlib.sha256()
 for leaf in jax.tree.leaves(result.state.params):
@@ -428,7 +428,8 @@ def default_devices_rows(cfg: dict, seeds: int = 8, repeats: int = 3) -> list[di
                    if k not in ("PGJAX_HOST_DEVICES", "XLA_FLAGS")}
             if value is not None:
                 env["PGJAX_HOST_DEVICES"] = value
-            proc = subprocess.run([sys.executable, "-c", SEEDS_CHILD, json.dumps(cfg),
+            proc = subprocess.run([sys.executable, "-c", SEEDS_CHILD,
+                                   json.dumps(pgjax_settings(cfg)), str(cfg["seed"]),
                                    str(seeds)], capture_output=True, text=True, env=env,
                                   timeout=3600)
             if proc.returncode != 0:

@@ -426,7 +426,8 @@ def run(p: Plan, callback: Callable[[Progress], None] | None = None,
     if spec.out is None and spec.resume is None:
         out, timing = drive(p.program, p.key, p.hparams, callback, spec.num_chunks,
                             stop_on_nonfinite=spec.stop_on_nonfinite)
-        _timed(phases or Phases(), timing)
+        if phases is not None:
+            _timed(phases, timing)
         return Result(out, timing, p.built, p.hparams, p.config, p.combos, p.num_runs,
                       p.batched)
     return _run_in_folder(p, callback, loggers, notify, second_eval, phases or Phases())

@@ -57,7 +57,8 @@ class Timing(NamedTuple):
     run_s: float
     env_steps: float
     env_steps_per_s: float
-    eval_s: float = 0.0  # the final evaluation (``finish``), its compile included
+    eval_s: float = 0.0  # the final evaluation (``finish``), with its compile unless that
+    # was compiled beside the chunk (a new run on one device: then it is in compile_s)
     hooks_s: float = 0.0  # within ``run_s``: the hooks after each chunk (files, checkpoints)
 
 
@@ -349,12 +350,13 @@ def _compile_start(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any
     time). The programs are those ``jax.jit`` compiles from the values: the same bits."""
     lowered = jax.jit(program.init).lower(key, hparams)
     shapes = lowered.out_info
+    jitted_finish = jax.jit(program.finish)
     side: dict[str, Any] = {}
 
     def compile_side() -> None:
         try:
             side["init"] = lowered.compile()
-            side["finish"] = jax.jit(program.finish).lower(shapes).compile()
+            side["finish"] = jitted_finish.lower(shapes).compile()
         except Exception as exc:  # noqa: BLE001 (raised on the calling thread)
             side["error"] = exc
 
@@ -368,7 +370,6 @@ def _compile_start(program: Trainer | BatchedTrainer, key: PRNGKey, hparams: Any
         raise side["error"]
     carry = jax.block_until_ready(side["init"](key, hparams))
     compiled_finish = side["finish"]
-    jitted_finish = jax.jit(program.finish)
 
     def finish(c: TrainCarry) -> Any:
         try:
