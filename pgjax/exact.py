@@ -10,10 +10,11 @@ untruncated problem.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pgjax.envs.core import Environment, TabularModel
 from pgjax.nets import Network
@@ -74,3 +75,74 @@ def make_objective(
 def exact_gradient(env: Environment, env_params: Any, policy: Network, params: Any) -> Any:
     """The exact gradient of ``J`` at ``params`` (same pytree structure)."""
     return jax.grad(make_objective(env, env_params, policy))(params)
+
+
+class MemorylessOptimum(NamedTuple):
+    """The best memoryless policy ``best_memoryless`` found.
+
+    Attributes:
+        value: its exact ``J`` from the start distribution (a float).
+        probs: ``[S, A]`` its action probabilities in each state (equal rows for states
+            with the same observation).
+        observations: ``[K, F]`` the distinct observations (flattened), in the order of
+            ``obs_probs``.
+        obs_probs: ``[K, A]`` its action probabilities per distinct observation.
+    """
+
+    value: float
+    probs: np.ndarray
+    observations: np.ndarray
+    obs_probs: np.ndarray
+
+
+def best_memoryless(model: TabularModel, num_restarts: int = 16, num_steps: int = 2000,
+                    learning_rate: float = 0.05, seed: int = 0) -> MemorylessOptimum:
+    """The best expected return of a memoryless policy ``pi(a | obs(s))``: what any policy
+    without memory can reach on a task whose observations alias states.
+
+    Maximises the exact ``J`` over softmax policies with one logit vector per distinct
+    observation, by Adam on the exact gradient from ``num_restarts`` random starts, and
+    keeps the best. ``J`` need not be concave in the logits, so this is the best of the
+    local optima found: a policy that reaches ``value`` exists, and on the tasks shipped
+    here it equals the closed-form optimum (the T-maze's ``1.95``, checked in the tests).
+    Deterministic optima are approached as logits grow, so ``value`` is within a small
+    tolerance below them.
+
+    Args:
+        model: the MDP (``env.model(params)`` of a ``TabularEnv``).
+        num_restarts, num_steps, learning_rate, seed: the search.
+
+    Returns:
+        A ``MemorylessOptimum``.
+    """
+    import optax
+
+    flat = np.asarray(model.obs, np.float32).reshape(model.obs.shape[0], -1)
+    observations, inverse = np.unique(flat, axis=0, return_inverse=True)
+    index = jnp.asarray(inverse.reshape(-1))
+    num_actions = int(model.rewards.shape[1])
+    optimizer = optax.adam(learning_rate)
+
+    def value_of(logits: Array) -> Array:
+        return objective(model, jax.nn.softmax(logits)[index])
+
+    def search(key: Array) -> tuple[Array, Array]:
+        logits = jax.random.normal(key, (len(observations), num_actions))
+
+        def step(carry: tuple[Array, Any], _: None) -> tuple[tuple[Array, Any], None]:
+            x, state = carry
+            grad = jax.grad(value_of)(x)
+            updates, state = optimizer.update(-grad, state, x)  # ascent
+            return (optax.apply_updates(x, updates), state), None
+
+        (logits, _), _ = jax.lax.scan(step, (logits, optimizer.init(logits)), None,
+                                      num_steps)
+        return value_of(logits), logits
+
+    keys = jax.random.split(jax.random.key(seed), num_restarts)
+    values, logits = jax.jit(jax.vmap(search))(keys)
+    values = np.where(np.isfinite(np.asarray(values)), np.asarray(values), -np.inf)
+    best = int(np.argmax(values))
+    obs_probs = np.asarray(jax.nn.softmax(logits[best]))
+    return MemorylessOptimum(float(values[best]), obs_probs[np.asarray(index)], observations,
+                             obs_probs)

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from pgjax.envs.core import Environment, make_timestep
+from pgjax.envs.core import Environment, check_observe, make_timestep
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.types import Array, PRNGKey, TimeStep
 
@@ -35,9 +35,15 @@ class CartPole(Environment):
     Action 0 pushes left, 1 pushes right. Reset draws each component uniformly in
     ``(-reset_bound, reset_bound)``. ``pgjax.make("CartPole-v1")`` adds the 500-step
     ``TimeLimit``.
+
+    ``observe="positions"`` hides the velocities: the observation is ``[x, theta]``, shape
+    ``(2,)`` (POPGym's stateless CartPole), a task for policies with memory.
     """
 
     name = "CartPole-v1"
+
+    def __init__(self, observe: str = "full"):
+        self.observe = check_observe(self.name, observe)
 
     @property
     def default_params(self) -> CartPoleParams:
@@ -45,8 +51,13 @@ class CartPole(Environment):
 
     @property
     def observation_space(self) -> Box:
-        high = (4.8, float("inf"), 24 * 2 * math.pi / 360, float("inf"))
-        return Box(tuple(-h for h in high), high, (4,))
+        high: tuple[float, ...] = (4.8, float("inf"), 24 * 2 * math.pi / 360, float("inf"))
+        if self.observe == "positions":
+            high = high[0::2]
+        return Box(tuple(-h for h in high), high, (len(high),))
+
+    def _obs(self, state: Array) -> Array:
+        return state[0::2] if self.observe == "positions" else state
 
     @property
     def action_space(self) -> Discrete:
@@ -55,7 +66,7 @@ class CartPole(Environment):
     def reset_env(self, key: PRNGKey, params: CartPoleParams) -> tuple[Array, TimeStep]:
         b = params.reset_bound
         state = jax.random.uniform(key, (4,), jnp.float32, -b, b)
-        return state, make_timestep(state, 0.0, False)
+        return state, make_timestep(self._obs(state), 0.0, False)
 
     def step_env(
         self, key: PRNGKey, state: Array, action: Array, params: CartPoleParams
@@ -81,4 +92,4 @@ class CartPole(Environment):
         terminated = (jnp.abs(new[0]) > params.x_threshold) | (
             jnp.abs(new[2]) > params.theta_threshold
         )
-        return new, make_timestep(new, 1.0, terminated)
+        return new, make_timestep(self._obs(new), 1.0, terminated)

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from pgjax.envs.core import Environment, make_timestep
+from pgjax.envs.core import Environment, check_observe, make_timestep
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.types import Array, PRNGKey, TimeStep
 
@@ -90,9 +90,15 @@ class Pendulum(Environment):
     the state before the step and the clipped torque ``u``; then a semi-implicit Euler step
     with the speed clipped to ``max_speed``. Never terminates; ``pgjax.make("Pendulum-v1")``
     adds the 200-step ``TimeLimit``.
+
+    ``observe="positions"`` hides the speed: the observation is ``[cos theta, sin
+    theta]``, shape ``(2,)``, a task for policies with memory.
     """
 
     name = "Pendulum-v1"
+
+    def __init__(self, observe: str = "full"):
+        self.observe = check_observe(self.name, observe)
 
     @property
     def default_params(self) -> PendulumParams:
@@ -100,16 +106,17 @@ class Pendulum(Environment):
 
     @property
     def observation_space(self) -> Box:
-        high = (1.0, 1.0, PendulumParams.max_speed)
-        return Box(tuple(-h for h in high), high, (3,))
+        high = (1.0, 1.0, PendulumParams.max_speed)[: 2 if self.observe == "positions" else 3]
+        return Box(tuple(-h for h in high), high, (len(high),))
 
     @property
     def action_space(self) -> Box:
         return Box(-PendulumParams.max_torque, PendulumParams.max_torque, (1,))
 
-    @staticmethod
-    def _obs(state: Array) -> Array:
+    def _obs(self, state: Array) -> Array:
         theta, theta_dot = state
+        if self.observe == "positions":
+            return jnp.stack([jnp.cos(theta), jnp.sin(theta)])
         return jnp.stack([jnp.cos(theta), jnp.sin(theta), theta_dot])
 
     def reset_env(self, key: PRNGKey, params: PendulumParams) -> tuple[Array, TimeStep]:

@@ -153,6 +153,19 @@ def check_action(space: Discrete | Box, action: Any) -> None:
         )
 
 
+OBSERVE = ("full", "positions")
+
+
+def check_observe(env_name: str, observe: str) -> str:
+    """An environment's ``observe`` option (``"full"`` or ``"positions"``: velocities
+    hidden), or ``ValueError`` naming the value and the choices."""
+    if observe not in OBSERVE:
+        raise ValueError(f"{env_name}: observe={observe!r} is not allowed; allowed: "
+                         f"{', '.join(repr(o) for o in OBSERVE)} (positions hides the "
+                         "velocities)")
+    return observe
+
+
 def make_timestep(
     obs: Any,
     reward: Array | float,

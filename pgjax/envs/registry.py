@@ -24,6 +24,7 @@ from pgjax.envs.classic import Acrobot, MountainCar, MountainCarContinuous, Pend
 from pgjax.envs.core import Environment
 from pgjax.envs.corridor import ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld
+from pgjax.envs.memory import TMaze
 from pgjax.envs.probes import PROBES
 from pgjax.envs.wrappers import TimeLimit
 
@@ -293,5 +294,6 @@ register("Pendulum-v1", env_factory(Pendulum, 200))
 register("MountainCarContinuous-v0", env_factory(MountainCarContinuous, 999))
 register("MountainCar-v0", env_factory(MountainCar, 200))
 register("Acrobot-v1", env_factory(Acrobot, 500))
+register("TMaze-v0", env_factory(TMaze, 100))
 for _probe in PROBES:
     register(_probe.name, env_factory(_probe, None))
