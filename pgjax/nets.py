@@ -427,3 +427,140 @@ def _check_min_prob(min_prob: float, num_actions: int) -> None:
         raise ValueError(
             f"min_prob={min_prob!r} must be in [0, 1/{num_actions}) for {num_actions} actions"
         )
+
+
+# -- policies with memory ---------------------------------------------------------------
+CELLS = ("gru", "lstm")
+Memory = Any  # a recurrent network's state: a pytree of ``[B, ...]`` arrays, zeros at start
+
+
+class RecurrentNetwork(NamedTuple):
+    """An actor-critic with memory, as pure functions.
+
+    Attributes:
+        init: ``init(key, dummy_obs[*obs_shape]) -> params``.
+        initial_memory: ``initial_memory(B) -> memory`` (zeros: the state at every
+            episode start).
+        apply: ``apply(params, memory[B, ...], obs[B, *obs_shape]) -> (memory[B, ...],
+            distribution over [B, ...], value[B])``: one step of ``B`` environments, the
+            memory after seeing ``obs`` and the action distribution and value there.
+    """
+
+    init: Callable[[PRNGKey, Array], Params]
+    initial_memory: Callable[[int], Memory]
+    apply: Callable[[Params, Memory, Array], tuple[Memory, Any, Array]]
+
+
+class _RecurrentBranch(nn.Module):
+    """An MLP torso, a recurrent cell, then heads: ``(memory, x) -> (memory, outputs)``."""
+
+    cell: str
+    memory_size: int
+    torso_sizes: Sequence[int]
+    head_sizes: Sequence[int]
+    out_sizes: Sequence[int]
+    out_scales: Sequence[float]
+    activation: str
+    kernel_init: str
+
+    @nn.compact
+    def __call__(self, memory: Memory, x: Array) -> tuple[Memory, list[Array]]:
+        act = ACTIVATIONS[self.activation]
+        hidden = _kernel(self.kernel_init, float(np.sqrt(2)))
+        for size in self.torso_sizes:
+            x = act(nn.Dense(size, kernel_init=hidden)(x))
+        cell = (nn.GRUCell(self.memory_size) if self.cell == "gru"
+                else nn.OptimizedLSTMCell(self.memory_size))
+        memory, y = cell(memory, x)
+        outs = []
+        for out, scale in zip(self.out_sizes, self.out_scales, strict=True):
+            h = y
+            for size in self.head_sizes:
+                h = act(nn.Dense(size, kernel_init=hidden)(h))
+            outs.append(nn.Dense(out, kernel_init=_kernel(self.kernel_init, scale))(h))
+        return memory, outs
+
+
+def make_recurrent_actor_critic(
+    observation_space: Discrete | Box,
+    action_space: Discrete | Box,
+    cell: str = "gru",
+    memory_size: int = 128,
+    torso_sizes: Sequence[int] = (128,),
+    head_sizes: Sequence[int] = (),
+    activation: str = "tanh",
+    kernel_init: str = "orthogonal",
+    gaussian: GaussianHead | None = None,
+    shared: bool = True,
+) -> RecurrentNetwork:
+    """A recurrent actor-critic: MLP torso, a GRU or LSTM cell (flax.linen), policy and
+    value heads (each with ``head_sizes`` hidden layers).
+
+    With ``shared`` one torso and cell feed both heads (PureJaxRL's ``ppo_rnn.py``);
+    otherwise the value has its own torso and cell, and the memory is
+    ``{"policy": ..., "value": ...}``.
+
+    Args:
+        observation_space, action_space: the spaces (any observation shape: it is
+            flattened; a ``torso`` of convolutions is a later option).
+        cell: ``"gru"`` or ``"lstm"``.
+        memory_size: the cell's features ``H``.
+        torso_sizes, head_sizes, activation, kernel_init: the dense layers (orthogonal
+            init: hidden gain sqrt 2, policy output 0.01, value output 1).
+        gaussian: the head of a ``Box`` action space (see ``make_shared_actor_critic``).
+        shared: one torso and cell for both heads.
+
+    Returns:
+        A ``RecurrentNetwork``; its memory is ``[B, H]`` (GRU) or a pair of them (LSTM's
+        ``(c, h)``), per branch.
+    """
+    _activation(activation)
+    _check_choice("kernel_init", kernel_init, KERNEL_INITS)
+    _check_choice("cell", cell, CELLS)
+    obs_ndim = len(observation_space.shape)
+    head: GaussianHead | None = None
+    if isinstance(action_space, Discrete):
+        out = int(action_space.n)
+    else:
+        head = (gaussian or GaussianHead(0))._replace(action_dim=int(action_space.shape[0]))
+        _check_choice("policy_std", head.policy_std, POLICY_STDS)
+        env_action(action_space, head.squash)  # raises for squash on an unbounded Box
+        out = head.out_size
+
+    def branch(outs: Sequence[int], scales: Sequence[float]) -> _RecurrentBranch:
+        return _RecurrentBranch(cell, int(memory_size), tuple(int(s) for s in torso_sizes),
+                                tuple(int(s) for s in head_sizes), tuple(outs),
+                                tuple(scales), activation, kernel_init)
+
+    if shared:
+        modules = {"shared": branch((out, 1), (0.01, 1.0))}
+    else:
+        modules = {"policy": branch((out,), (0.01,)), "value": branch((1,), (1.0,))}
+
+    def one_memory(batch: int) -> Memory:
+        zeros = jnp.zeros((batch, int(memory_size)), jnp.float32)
+        return zeros if cell == "gru" else (zeros, zeros)
+
+    def initial_memory(batch: int) -> Memory:
+        return {name: one_memory(batch) for name in modules}
+
+    def init(key: PRNGKey, dummy_obs: Array) -> Params:
+        x = _flat(dummy_obs, obs_ndim)[None]
+        keys = dict(zip(modules, jax.random.split(key, len(modules)), strict=True))
+        params: dict[str, Any] = {
+            name: m.init(keys[name], one_memory(1), x) for name, m in modules.items()}
+        return {**params, **(head.init() if head is not None else {})}
+
+    def apply(params: Params, memory: Memory, obs: Array) -> tuple[Memory, Any, Array]:
+        x = _flat(obs, obs_ndim)
+        new: dict[str, Any] = {}
+        outs: list[Array] = []
+        for name, m in modules.items():
+            new[name], o = cast(tuple[Memory, list[Array]],
+                                m.apply(params[name], memory[name], x))
+            outs.extend(o)
+        logits, value = outs[0], outs[1][..., 0]
+        dist = Categorical(logits) if head is None else head(params, logits)
+        return new, dist, value
+
+    return RecurrentNetwork(init, initial_memory, apply)

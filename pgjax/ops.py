@@ -114,3 +114,13 @@ def all_finite(tree: Any, nan_only: bool = False) -> Array:
     leaves = [jnp.all(check(x)) for x in jax.tree.leaves(tree)
               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def reset_memory(memory: Any, done: Array) -> Any:
+    """A policy's memory (leaves ``[B, ...]``) with the rows where ``done[B]`` is true set
+    to zeros, the memory at an episode's start."""
+
+    def one(m: Array) -> Array:
+        return jnp.where(done.reshape(done.shape + (1,) * (m.ndim - 1)), jnp.zeros_like(m), m)
+
+    return jax.tree.map(one, memory)

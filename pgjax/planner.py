@@ -357,6 +357,8 @@ class Result:
 
     def policy_for(self, run: int = 0, greedy: bool = True) -> Callable[..., Any]:
         """The policy of run ``run`` (see ``policy``)."""
+        if self.trainer.learner.initial_memory is not None:
+            raise ValueError(MEMORY_NOT_SAVED)
         return export_policy(self.trainer.learner, self._state_of(run), greedy)
 
     @property
@@ -618,9 +620,13 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
         result = _drive_folder(p, path, callback, loggers, notify, phases)
         if is_primary():
             with phases("policy export"):
-                save_run_policies(path, result)
+                saved = save_run_policies(path, result)
             with phases("summary"):  # the second evaluation, when asked for
                 result.summary = folder_summary(result, spec, second_eval)
+            if not saved:
+                result.summary["policy"] = []
+                if notify is not None:
+                    notify(MEMORY_NOT_SAVED)
             result.summary["phases_s"] = dict(phases.seconds)
             write_json(path / "summary.json", result.summary)
             left = discard_replaced(path, moved)
@@ -696,9 +702,18 @@ def folder_summary(result: Result, spec: RunSpec, second_eval: bool) -> dict[str
                             steps, result.timing)
 
 
-def save_run_policies(path: Path, result: Result) -> None:
-    """Each run's final policy into ``path/policy/run-<i>`` (``pgjax.load_policy``)."""
+MEMORY_NOT_SAVED = ("the policy has memory (policy gru or lstm): saved and exported "
+                    "policies of recurrent learners are not written yet; Result.evaluate "
+                    "and the run's own evaluation carry the memory")
+
+
+def save_run_policies(path: Path, result: Result) -> bool:
+    """Each run's final policy into ``path/policy/run-<i>`` (``pgjax.load_policy``);
+    false (nothing written) for a policy with memory."""
     from pgjax.policies import save_policy
+
+    if result.trainer.learner.initial_memory is not None:
+        return False
 
     description = {key: result.config.get(key) for key in ("env", "algo", "env_options")}
     description["settings"] = {k: v for k, v in result.config.items() if k not in RUN_KEYS}
@@ -707,6 +722,7 @@ def save_run_policies(path: Path, result: Result) -> None:
         save_policy(path / "policy" / f"run-{run_index}", result.trainer.learner,
                     result._state_of(run_index), {**description, "run": run_index,
                                                   "hparams": result.combos[run_index // seeds]})
+    return True
 
 
 __all__ = ["Plan", "Result", "RunSpec", "build", "plan", "resumed_spec", "run", "run_keys"]

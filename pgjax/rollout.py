@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from pgjax.envs.core import Environment
 from pgjax.envs.wrappers import AutoReset, EpisodeStats
 from pgjax.normalize import pool_moments
-from pgjax.ops import block_length, scan_blocks
+from pgjax.ops import block_length, reset_memory, scan_blocks
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
@@ -19,10 +19,12 @@ ActionMap = Callable[[Array], Array] | None
 
 
 class RolloutCarry(NamedTuple):
-    """Environment states and current observations of ``B`` parallel environments."""
+    """Environment states and current observations of ``B`` parallel environments, and the
+    policy's memory of each (``None`` for a memoryless policy)."""
 
     env_state: Any
     obs: Any
+    memory: Any = None
 
 
 def training_env(env: Environment, episode_mode: bool = False) -> Environment:
@@ -53,12 +55,18 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
              env_action: ActionMap = None
              ) -> Callable[..., tuple[RolloutCarry, Array, Transition]]:
     """One step of ``B`` environments: act, step (on ``env_action(action)``), record the
-    transition (with the learner's own action)."""
+    transition (with the learner's own action). A carry with memory calls
+    ``act_fn(key, obs, memory) -> (action, log_prob, memory)`` and resets the memory where
+    the episode ended."""
 
     def one_step(c: RolloutCarry, alive: Array, xs: tuple[PRNGKey, PRNGKey, Any]
                  ) -> tuple[RolloutCarry, Array, Transition]:
         k_act, step_keys, predrawn = xs
-        action, log_prob = act_fn(k_act, c.obs)
+        memory = None
+        if c.memory is None:
+            action, log_prob = act_fn(k_act, c.obs)
+        else:
+            action, log_prob, memory = act_fn(k_act, c.obs, c.memory)  # type: ignore[call-arg,misc]
         to_env = action if env_action is None else env_action(action)
         env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
             step_keys, c.env_state, to_env, env_params, predrawn)
@@ -76,9 +84,12 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
             log_prob=log_prob,
             episode=episode._replace(done=episode.done & alive),
             info=info,
+            memory=c.memory,
         )
         still = alive & ~done if episode_mode else alive
-        return RolloutCarry(env_state, ts.obs), still, trans
+        if memory is not None:
+            memory = reset_memory(memory, done)
+        return RolloutCarry(env_state, ts.obs, memory), still, trans
 
     return one_step
 
@@ -213,10 +224,14 @@ def run_episodes(
     num_episodes: int,
     max_steps: int,
     env_action: ActionMap = None,
+    initial_memory: Callable[[int], Any] | None = None,
 ) -> tuple[Array, Array]:
     """Run ``num_episodes`` episodes in parallel from fresh resets, each cut at ``max_steps``.
 
     ``env_action`` maps ``act_fn``'s actions to the environment's (see ``rollout_stream``).
+    With ``initial_memory`` (a policy with memory, ``Learner.initial_memory``) each
+    episode starts from it and ``act_fn`` is ``act_fn(key, obs, memory) -> (action,
+    log_prob, memory)``.
 
     Returns:
         ``(returns[N], lengths[N])``, undiscounted; an episode still running at
@@ -225,6 +240,8 @@ def run_episodes(
     wrapped = training_env(env, episode_mode=True)
     k_reset, k_run = jax.random.split(key)
     carry = reset_batch(k_reset, wrapped, env_params, num_episodes)
+    if initial_memory is not None:
+        carry = carry._replace(memory=initial_memory(num_episodes))
     _, batch = rollout_episodes(k_run, wrapped, env_params, act_fn, carry, max_steps,
                                 env_action)
     valid = batch.valid

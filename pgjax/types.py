@@ -73,6 +73,8 @@ class Transition(NamedTuple):
         log_prob: log-probability of the action under the behaviour policy.
         episode: ``EpisodeInfo`` of episodes completed on this step.
         info: environment extras.
+        memory: the memory the policy chose the action with, before it saw ``obs``
+            (zeros at an episode's first step); ``None`` for a policy without memory.
     """
 
     obs: Any
@@ -85,6 +87,7 @@ class Transition(NamedTuple):
     log_prob: Array
     episode: EpisodeInfo
     info: dict[str, Any]
+    memory: Any = None
 
 
 class RunShape(NamedTuple):
@@ -196,6 +199,13 @@ class Learner(NamedTuple):
         observation_stats: ``observation_stats(state) -> record`` with ``mean`` and
             ``var`` fields, the observation statistics the policy normalises by (saved
             policies record them); ``None``: the policy does not normalise.
+        initial_memory: a policy with memory (recurrent): ``initial_memory(B) -> memory``,
+            a pytree of ``[B, ...]`` zeros, the state at every episode's start. Its ``act``
+            is then ``act(key, state, obs[B, ...], deterministic, memory) -> (action,
+            log_prob, memory)``: the memory after seeing ``obs``. The rollouts carry it
+            (``RolloutCarry.memory``), reset it to zeros where an episode ends and store
+            the memory each action was chosen with (``Transition.memory``). ``None``: a
+            memoryless policy.
     """
 
     init: Any
@@ -208,3 +218,4 @@ class Learner(NamedTuple):
     env_action: Any = None
     loop: Loop | None = None
     observation_stats: Any = None
+    initial_memory: Any = None

@@ -29,9 +29,35 @@ def _library_summary_kept(got: np.ndarray, want: np.ndarray) -> bool:
         old["status"], old["iterations"], old["eval_mean_return"], old["eval_per_run"])
 
 
+# Settings added after the recording (issue 22's recurrent policies), with their defaults.
+NEW_SETTINGS = {"policy": "mlp", "memory_size": 128, "head_sizes": [],
+                "sequence_length": None}
+
+
+def _grew(new: object, old: object) -> bool:
+    """``new`` is ``old`` with only ``NEW_SETTINGS`` added (at their defaults)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        extra = set(new) - set(old)
+        return (set(old) <= set(new)
+                and all(k in NEW_SETTINGS and new[k] == NEW_SETTINGS[k] for k in extra)
+                and all(_grew(new[k], old[k]) for k in old))
+    if isinstance(old, list) and isinstance(new, list):
+        return len(old) == len(new) and all(_grew(a, b) for a, b in zip(new, old, strict=True))
+    return new == old
+
+
+def _config_grew(got: np.ndarray, want: np.ndarray) -> bool:
+    """A PPO ``config.json`` gained the recurrent policies' settings at their defaults;
+    every value it had is there, equal."""
+    new, old = (json.loads(bytes(x).decode()) for x in (got, want))
+    return _grew(new, old)
+
+
 # Outputs that changed on purpose, with the check that replaces bitwise equality.
 CHANGED = {("ppo_sweep", "file/summary.json"): _library_summary_kept,
-           ("resume", "file/summary.json"): _library_summary_kept}
+           ("resume", "file/summary.json"): _library_summary_kept,
+           **{(case, "file/config.json"): _config_grew
+              for case in ("cli_default", "cli_small", "ppo_sweep", "resume")}}
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:

@@ -177,8 +177,8 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``.
 
-    An entry's plain keys apply to every gradient learner that declares them (not to
-    gradient-free methods, whose settings of the same names mean other things: observation
+    An entry's plain keys apply to every gradient learner that declares them and allows
+    the value (not to gradient-free methods, whose settings of the same names mean other things: observation
     normalisation is ARS's V2); a key that is the name ``algo`` is registered under holds
     a dict applying to that algorithm only (and wins over the plain keys).
     """
@@ -189,7 +189,10 @@ def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     for name in names or ([algo.base] if algo.base else []):
         table.update(table.get(name, {}))
     known = algo.settings()
-    return {k: v for k, v in table.items() if k in known and not isinstance(v, dict)}
+    # a plain key applies where the setting allows its value: "policy": "linear" is the
+    # REINFORCE family's linear policy, not one of PPO's policies (mlp, gru, lstm)
+    return {k: v for k, v in table.items() if k in known and not isinstance(v, dict)
+            and (known[k].rule.choices is None or v in known[k].rule.choices)}
 
 
 def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueError:

@@ -35,8 +35,14 @@ from pgjax.algos.common import (
 )
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
-from pgjax.nets import Network, make_shared_actor_critic
+from pgjax.nets import (
+    Network,
+    RecurrentNetwork,
+    make_recurrent_actor_critic,
+    make_shared_actor_critic,
+)
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
+from pgjax.ops import reset_memory
 from pgjax.returns import (
     batch_advantages_and_targets,
     explained_variance,
@@ -47,6 +53,7 @@ from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 OBJECTIVES = ("clip", "kl_penalty", "a2c")
 ADVANTAGES = ("gae", "nstep")
+POLICIES = ("mlp", "gru", "lstm")
 
 
 @dataclass(frozen=True)
@@ -84,7 +91,20 @@ class ActorCriticConfig(NetworkSettings):
     bootstrap_truncated: bool = setting(True, "bootstrap truncated steps from "
                                         "V(final_obs); false treats a time limit as a "
                                         "terminal state, for comparison")
-    shared_network: bool = setting(False, "one torso with policy and value heads")
+    shared_network: bool = setting(False, "one torso with policy and value heads (with a "
+                                   "recurrent policy: one torso and cell)")
+    policy: str = setting("mlp", "policy network: mlp (no memory), gru or lstm (recurrent: "
+                          "an MLP torso of hidden_sizes, a cell of memory_size, then the "
+                          "heads; trained on whole sequences of environments)",
+                          choices=POLICIES)
+    memory_size: int = setting(128, "features of the recurrent cell (policy gru or lstm)",
+                               low=1)
+    head_sizes: tuple[int, ...] = setting((), "hidden layers after the recurrent cell, in "
+                                          "each head (policy gru or lstm)", low=1)
+    sequence_length: int | None = setting(None, "steps a recurrent update backpropagates "
+                                          "through, each sequence from the memory stored "
+                                          "at its first step (none: the rollout length; "
+                                          "must divide num_steps)", low=1)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -143,7 +163,7 @@ def actor_critic_loss(
     params: Any,
     minibatch: dict[str, Array],
     hparams: ActorCriticHParams,
-    apply_fn: Callable[[Any, Array], tuple[Any, Array]],
+    apply_fn: Callable[[Any, Any], tuple[Any, Array]],
     objective: str = "clip",
     normalize_adv: bool = True,
     clip_value: bool = True,
@@ -158,7 +178,9 @@ def actor_critic_loss(
             for a squashed Gaussian policy also ``noise[M, D]`` (standard normal, for the
             entropy estimate).
         hparams: coefficients and clip sizes.
-        apply_fn: ``apply_fn(params, obs) -> (distribution, value[M])``.
+        apply_fn: ``apply_fn(params, minibatch["obs"]) -> (distribution, value[M])`` (a
+            recurrent policy's ``obs`` is what ``replay_sequences`` reads, and ``[M]`` is
+            ``[M, W]``: every other entry is ``[M, W]`` sequences too).
         objective: ``"clip"``, ``"kl_penalty"`` or ``"a2c"`` (``-log pi(a|s) A``).
         normalize_adv: standardise the minibatch's advantages.
         clip_value: clip the value prediction around the old value (not for A2C).
@@ -269,11 +291,13 @@ def scaled_rewards(state: ActorCriticState, batch: Transition, gamma: float | Ar
     return scaled, stats, last
 
 
-def _init(cfg: ActorCriticConfig, nets: ActorCriticNets, spec: EnvSpec, num_envs: int,
-          key: PRNGKey, hparams: ActorCriticHParams) -> ActorCriticState:
+def _init(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork, spec: EnvSpec,
+          num_envs: int, key: PRNGKey, hparams: ActorCriticHParams) -> ActorCriticState:
     dummy = spec.observation_space.dummy()
     k_pi, k_v = jax.random.split(key)
-    if nets.shared is not None:
+    if isinstance(nets, RecurrentNetwork):
+        params = nets.init(k_pi, dummy)
+    elif nets.shared is not None:
         params = {"shared": nets.policy.init(k_pi, dummy)}
     else:
         params = {"policy": nets.policy.init(k_pi, dummy),
@@ -310,8 +334,77 @@ def adapted_kl_coef(kl: Array, kl_coef: Array, kl_target: float | Array) -> Arra
                      jnp.where(kl < kl_target / 1.5, kl_coef / 2.0, kl_coef))
 
 
-def _update(cfg: ActorCriticConfig, nets: ActorCriticNets, num_iterations: int,
-            state: ActorCriticState, batch: Transition, key: PRNGKey,
+def replay_sequences(net: RecurrentNetwork, params: Any, memory: Any, obs: Array,
+                     done: Array) -> tuple[Any, Any, Array]:
+    """Replay ``S`` sequences of ``W`` steps through a recurrent network, batch-major.
+
+    Step ``t`` of a sequence sees ``obs[:, t]`` with memory ``m_t``; then
+    ``m_{t+1} = cell(m_t, obs_t)``, reset to zeros where ``done[:, t]`` (the episode ended
+    on that step), exactly as the rollout carried it.
+
+    Args:
+        net: the network.
+        params: its parameters.
+        memory: ``[S, ...]`` the memory at each sequence's first step.
+        obs: ``[S, W, *obs_shape]``.
+        done: ``[S, W]`` the step ended its episode (terminated or truncated).
+
+    Returns:
+        ``(memory [S, W, ...] each step saw, the distribution over [S, W, ...],
+        value [S, W])``.
+    """
+
+    def step(m: Any, xs: tuple[Array, Array]) -> tuple[Any, tuple[Any, Any, Array]]:
+        o, d = xs
+        new, dist, v = net.apply(params, m, o)
+        return reset_memory(new, d), (m, dist, v)
+
+    time_major = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (obs, done))
+    _, outs = jax.lax.scan(step, memory, time_major)
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), outs)  # type: ignore[no-any-return]
+
+
+def _sequences(x: Array, window: int) -> Array:
+    """``[T, B, ...]`` -> ``[T / W * B, W, ...]``: each environment's rollout cut into
+    sequences of ``W`` steps (window-major, then environment)."""
+    t, b = x.shape[:2]
+    x = x.reshape((t // window, window, b) + x.shape[2:])
+    return jnp.swapaxes(x, 1, 2).reshape((t // window * b, window) + x.shape[3:])
+
+
+def _sequence_batch(obs: Array, batch: Transition, adv: Array, targets: Array,
+                    values: Array, window: int) -> dict[str, Any]:
+    """The ``[T, B]`` batch as ``[S, W]`` sequences for the minibatch epochs; ``obs`` is
+    what ``replay_sequences`` reads: the observations, each sequence's first memory and
+    where episodes ended."""
+    t, b = adv.shape
+    done = batch.terminated | batch.truncated
+    first = jax.tree.map(lambda m: m[::window].reshape((t // window * b,) + m.shape[2:]),
+                         batch.memory)
+    seq = functools.partial(_sequences, window=window)
+    return {"obs": (seq(obs), first, seq(done)), "action": seq(batch.action),
+            "log_prob": seq(batch.log_prob), "adv": seq(adv), "target": seq(targets),
+            "value": seq(values)}
+
+
+def _recurrent_values(net: RecurrentNetwork, params: Any, memory: Any, obs: Array,
+                      final_obs: Array) -> tuple[Array, Array]:
+    """Values ``[T, B]`` of the observations with the memory each was seen with, and of
+    the observations each step really reached (``final_obs``) with the memory after the
+    step: a truncated episode bootstraps from its real last observation and the state it
+    had there."""
+    t, b = jax.tree.leaves(memory)[0].shape[:2]
+
+    def flat(x: Array) -> Array:
+        return x.reshape((t * b,) + x.shape[2:])
+
+    after, _, values = net.apply(params, jax.tree.map(flat, memory), flat(obs))
+    _, _, next_values = net.apply(params, after, flat(final_obs))
+    return values.reshape(t, b), next_values.reshape(t, b)
+
+
+def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
+            num_iterations: int, state: ActorCriticState, batch: Transition, key: PRNGKey,
             hparams: ActorCriticHParams) -> tuple[ActorCriticState, Metrics]:
     obs = _prepare(cfg, state, batch.obs)
     final_obs = _prepare(cfg, state, batch.final_obs)
@@ -320,8 +413,12 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets, num_iterations: int,
     if cfg.scale_rewards:
         rewards, return_stats, disc_ret = scaled_rewards(state, batch, hparams.gamma,
                                                          cfg.reward_clip)
-    values = nets.value.apply(nets.value_params(state.params), obs)
-    next_values = nets.value.apply(nets.value_params(state.params), final_obs)
+    if isinstance(nets, RecurrentNetwork):
+        values, next_values = _recurrent_values(nets, state.params, batch.memory, obs,
+                                                final_obs)
+    else:
+        values = nets.value.apply(nets.value_params(state.params), obs)
+        next_values = nets.value.apply(nets.value_params(state.params), final_obs)
     terminated = batch.terminated
     if not cfg.bootstrap_truncated:
         terminated = terminated | batch.truncated
@@ -329,7 +426,18 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets, num_iterations: int,
         rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
         hparams.gae_lambda, cfg.advantage, cfg.n_step)
     n = adv.size
-    flat = _flat_batch(obs, batch, adv, targets, values)
+    if isinstance(nets, RecurrentNetwork):
+        flat = _sequence_batch(obs, batch, adv, targets, values,
+                               cfg.sequence_length or adv.shape[0])
+        net = nets
+
+        def apply_fn(params: Any, inputs: tuple[Array, Any, Array]) -> tuple[Any, Array]:
+            seq_obs, first, done = inputs
+            _, dist, v = replay_sequences(net, params, first, seq_obs, done)
+            return dist, v
+    else:
+        flat = _flat_batch(obs, batch, adv, targets, values)
+        apply_fn = nets.policy_and_value  # type: ignore[assignment]
     if cfg.squash:  # one draw per update, fixed across its epochs
         key, k_noise = jax.random.split(key)
         flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
@@ -340,9 +448,8 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets, num_iterations: int,
     flat_params, unravel = ravel_pytree(state.params)
 
     def loss_fn(theta: Array, mb: dict[str, Array]) -> tuple[Array, Metrics]:
-        return actor_critic_loss(unravel(theta), mb, hparams, nets.policy_and_value,
-                                 cfg.objective, cfg.normalize_advantages, cfg.clip_value,
-                                 kl_coef)
+        return actor_critic_loss(unravel(theta), mb, hparams, apply_fn, cfg.objective,
+                                 cfg.normalize_advantages, cfg.clip_value, kl_coef)
 
     stop = None
     if cfg.target_kl is not None:
@@ -378,10 +485,14 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
     Returns:
         A ``Learner`` with ``rollout_mode="stream"``.
 
+    With ``policy="gru"`` or ``"lstm"`` the policy has memory (``make_recurrent``).
+
     Raises:
         ValueError: for minibatches that do not divide the batch.
     """
     cfg = config
+    if cfg.policy != "mlp":
+        return make_recurrent(spec, cfg, shape)
     check_minibatches(cfg.num_minibatches, shape, "num_minibatches")
     nets = actor_critic_nets(cfg, spec)
 
@@ -401,3 +512,62 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
                    rollout_mode="stream", distribution=distribution, value=value_fn,
                    spec=spec, env_action=nets.env_action,
                    observation_stats=_obs_stats if cfg.normalize_observations else None)
+
+
+def check_sequences(cfg: ActorCriticConfig, shape: RunShape) -> int:
+    """The sequence length ``W`` of a recurrent update; ``ValueError`` unless it divides
+    the rollout and ``num_minibatches`` divides the ``num_envs x num_steps / W``
+    sequences (a minibatch is a set of whole sequences, never shuffled steps)."""
+    window = int(cfg.sequence_length or shape.num_steps)
+    if shape.num_steps % window:
+        raise ValueError(f"sequence_length={cfg.sequence_length} does not divide "
+                         f"num_steps={shape.num_steps}; choose a divisor of the rollout "
+                         "length (none: the whole rollout)")
+    count = shape.num_envs * (shape.num_steps // window)
+    if count % int(cfg.num_minibatches):
+        raise ValueError(
+            f"num_minibatches={cfg.num_minibatches} does not divide the {count} sequences "
+            f"of a recurrent update (num_envs x num_steps / sequence_length = "
+            f"{shape.num_envs} x {shape.num_steps} / {window}): minibatches are whole "
+            "sequences of environments; choose a divisor")
+    return window
+
+
+def make_recurrent(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) -> Learner:
+    """PPO or A2C with a recurrent policy (``policy="gru"`` or ``"lstm"``).
+
+    The memory lives in the rollout carry, starts at zeros and is reset to zeros where an
+    episode ends (terminated or truncated, so also at every automatic reset); each step
+    stores the memory its action was chosen with. The update replays whole sequences:
+    minibatches are sets of ``sequence_length``-step sequences of environments, each from
+    the memory stored at its first step, with backpropagation through the sequence. A
+    truncated step bootstraps from the value of its real final observation with the
+    memory after that step.
+
+    Returns:
+        A ``Learner`` with ``initial_memory`` (its ``act`` takes and returns the memory);
+        ``distribution`` is ``None``: the policy is not a function of one observation.
+    """
+    cfg = config
+    check_sequences(cfg, shape)
+    net = make_recurrent_actor_critic(spec.observation_space, spec.action_space, cfg.policy,
+                                      cfg.memory_size, cfg.hidden_sizes, cfg.head_sizes,
+                                      cfg.activation, cfg.kernel_init, cfg.gaussian_head(),
+                                      cfg.shared_network)
+
+    def act(key: PRNGKey, state: ActorCriticState, obs: Any, deterministic: bool = False,
+            memory: Any = None) -> tuple[Array, Array, Any]:
+        if memory is None:
+            raise ValueError(f"policy={cfg.policy!r} has memory: act needs memory= "
+                             "(Learner.initial_memory gives the state at an episode start)")
+        memory, dist, _ = net.apply(state.params, memory, _prepare(cfg, state, obs))
+        action, log_prob = sample_action(dist, key, deterministic)
+        return action, log_prob, memory
+
+    return Learner(init=functools.partial(_init, cfg, net, spec, int(shape.num_envs)),
+                   act=act,
+                   update=functools.partial(_update, cfg, net, int(shape.num_iterations)),
+                   rollout_mode="stream", spec=spec,
+                   env_action=learner_env_action(cfg, spec),
+                   observation_stats=_obs_stats if cfg.normalize_observations else None,
+                   initial_memory=net.initial_memory)

@@ -149,11 +149,14 @@ class GradientLoop:
         k_reset, k_roll, k_update = jax.random.split(key, 3)
         state = carry.learner_state
 
-        def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-            return learner.act(k, state, obs)  # type: ignore[no-any-return]
+        def act_fn(k: PRNGKey, obs: Any, *memory: Any) -> Any:
+            return learner.act(k, state, obs, False, *memory)
 
         if self.episode_mode:
-            rc = shard_envs(reset_batch(k_reset, env, params, trainer.num_envs), layout)
+            rc = reset_batch(k_reset, env, params, trainer.num_envs)
+            if learner.initial_memory is not None:
+                rc = rc._replace(memory=learner.initial_memory(trainer.num_envs))
+            rc = shard_envs(rc, layout)
             rc, batch = rollout_episodes(k_roll, env, params, act_fn, rc, trainer.num_steps,
                                          learner.env_action)
         else:
@@ -238,10 +241,12 @@ class Trainer:
         """Initial carry: learner state, reset environments, iteration 0."""
         params = self.env_params if env_params is None else env_params
         k_learner, k_env, k_run = jax.random.split(key, 3)
+        rollout = reset_batch(k_env, self._wrapped, params, self.num_envs)
+        if self.learner.initial_memory is not None:
+            rollout = rollout._replace(memory=self.learner.initial_memory(self.num_envs))
         return TrainCarry(
             learner_state=self.learner.init(k_learner, hparams),
-            rollout=shard_envs(reset_batch(k_env, self._wrapped, params, self.num_envs),
-                               self.layout),
+            rollout=shard_envs(rollout, self.layout),
             iteration=jnp.zeros((), jnp.int32),
             env_steps=jnp.zeros((), jnp.float32),
             key=k_run,
@@ -290,11 +295,11 @@ class Trainer:
         n = int(num_episodes if num_episodes is not None else self.config.eval_episodes)
         det = self.config.eval_deterministic if deterministic is None else deterministic
 
-        def act_fn(k: PRNGKey, obs: Any) -> tuple[Array, Array]:
-            return self.learner.act(k, learner_state, obs, det)  # type: ignore[no-any-return]
+        def act_fn(k: PRNGKey, obs: Any, *memory: Any) -> Any:
+            return self.learner.act(k, learner_state, obs, det, *memory)
 
         returns, _ = run_episodes(key, self.env, params, act_fn, n, self.eval_max_steps,
-                                  self.learner.env_action)
+                                  self.learner.env_action, self.learner.initial_memory)
         return returns
 
     def finish(self, carry: TrainCarry, env_params: Any = None) -> Array:
@@ -346,8 +351,11 @@ def check_learner(env: Environment, learner: Learner, hparams: Any) -> None:
                                spec.observation_space.dtype)
     try:
         state = jax.eval_shape(learner.init, jax.random.key(0), hparams)
-        action, _ = jax.eval_shape(lambda s, o: learner.act(jax.random.key(0), s, o),
-                                   state, obs)
+        def act(s: Any, o: Any) -> Any:
+            memory = () if learner.initial_memory is None else (learner.initial_memory(2),)
+            return learner.act(jax.random.key(0), s, o, False, *memory)
+
+        action = jax.eval_shape(act, state, obs)[0]
     except Exception as exc:
         raise ValueError(
             f"the learner cannot act on {env.name}'s observations (shape "

@@ -1,0 +1,209 @@
+"""Recurrent policies (``policy="gru"`` / ``"lstm"``): the memory is carried, reset and
+replayed exactly, truncated episodes bootstrap from their real last observation with the
+memory they had there, and a policy with memory solves what no memoryless policy can."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pgjax
+from pgjax import exact
+from pgjax.algos.ppo import (
+    _recurrent_values,
+    _sequence_batch,
+    replay_sequences,
+)
+from pgjax.nets import make_recurrent_actor_critic
+from pgjax.ops import reset_memory
+from pgjax.rollout import reset_batch, rollout_stream, training_env
+
+SMALL = {"policy": "gru", "memory_size": 8, "hidden_sizes": (8,)}
+
+
+@functools.cache
+def _trainer(env: str = "CartPole-v1", **settings: object) -> tuple:
+    return pgjax.make_trainer(env, "ppo", **{**SMALL, **settings})
+
+
+def _leaf(memory: object) -> np.ndarray:
+    return np.asarray(jax.tree.leaves(memory)[0])
+
+
+@pytest.fixture(scope="module")
+def short_rollout() -> tuple:
+    """32 steps of 4 CartPole environments (max 8 steps per episode, so every one ends
+    several times, by truncation and termination) with a GRU policy."""
+    trainer, hp = _trainer(num_envs=4, num_steps=32, num_minibatches=2)
+    env, params = pgjax.make("CartPole-v1", max_steps=8)
+    wrapped = training_env(env)
+    learner = trainer.learner
+    state = learner.init(jax.random.key(0), hp)
+    carry = reset_batch(jax.random.key(1), wrapped, params, 4)
+    carry = carry._replace(memory=learner.initial_memory(4))
+
+    def act_fn(k, obs, memory):
+        return learner.act(k, state, obs, False, memory)
+
+    rc, batch = jax.jit(lambda c: rollout_stream(jax.random.key(2), wrapped, params, act_fn,
+                                                 c, 32))(carry)
+    return learner, state, batch, rc
+
+
+def test_memory_is_zero_at_every_episode_start(short_rollout: tuple) -> None:
+    _, _, batch, rc = short_rollout
+    memory = _leaf(batch.memory)  # [T, B, H]
+    done = np.asarray(batch.terminated | batch.truncated)
+    assert done.sum() >= 8 and np.asarray(batch.truncated).any()
+    starts = np.zeros_like(done)
+    starts[0] = True  # the rollout began from fresh resets
+    starts[1:] = done[:-1]
+    assert np.all(memory[starts] == 0.0)
+    # and nowhere else: the policy does remember within an episode
+    assert np.all(np.abs(memory[~starts]).sum(axis=-1) > 0.0)
+    # the carry left for the next rollout is reset where the last step ended an episode
+    last = _leaf(rc.memory)
+    assert np.all(last[done[-1]] == 0.0)
+
+
+def test_recurrent_rollout_equals_a_python_loop(short_rollout: tuple) -> None:
+    """Step by step in Python from the same observations and actions: the memory each step
+    stored and the behaviour log-probabilities agree with the compiled rollout."""
+    learner, state, batch, _ = short_rollout
+    net = make_recurrent_actor_critic(learner.spec.observation_space,
+                                      learner.spec.action_space, "gru", 8, (8,), shared=False)
+    memory = net.initial_memory(4)
+    done = np.asarray(batch.terminated | batch.truncated)
+    for t in range(32):
+        np.testing.assert_allclose(_leaf(memory), _leaf(batch.memory)[t], atol=1e-6)
+        memory, dist, _ = net.apply(state.params, memory, batch.obs[t])
+        np.testing.assert_allclose(np.asarray(dist.log_prob(batch.action[t])),
+                                   np.asarray(batch.log_prob[t]), atol=1e-5)
+        memory = reset_memory(memory, jnp.asarray(done[t]))
+
+
+def test_sequence_minibatch_equals_a_hand_loop(short_rollout: tuple) -> None:
+    """The update's sequences (windows of 8 steps, each from its stored memory) replay to
+    the distributions and values of a loop over each environment's steps."""
+    learner, state, batch, _ = short_rollout
+    net = make_recurrent_actor_critic(learner.spec.observation_space,
+                                      learner.spec.action_space, "gru", 8, (8,), shared=False)
+    zeros = jnp.zeros(batch.reward.shape)
+    seq = _sequence_batch(batch.obs, batch, zeros, zeros, zeros, window=8)
+    obs, first, done = seq["obs"]
+    assert obs.shape[:2] == (16, 8)  # 32 / 8 windows x 4 environments
+    pick = jnp.array([13, 2, 7])  # a minibatch: any set of sequences, in any order
+    _, dist, values = replay_sequences(net, state.params, jax.tree.map(lambda m: m[pick], first),
+                                       obs[pick], done[pick])
+    for row, s in enumerate(np.asarray(pick)):
+        window, env = divmod(int(s), 4)
+        memory = jax.tree.map(lambda m, w=window, e=env: m[w * 8, e][None], batch.memory)
+        for i in range(8):
+            t = window * 8 + i
+            new, d, v = net.apply(state.params, memory, batch.obs[t, env][None])
+            np.testing.assert_allclose(np.asarray(d.logits[0]), np.asarray(dist.logits[row, i]),
+                                       atol=1e-5)
+            np.testing.assert_allclose(float(v[0]), float(values[row, i]), atol=1e-5)
+            assert np.array_equal(np.asarray(seq["action"][s, i]), np.asarray(batch.action[t, env]))
+            memory = reset_memory(new, (batch.terminated | batch.truncated)[t, env][None])
+
+
+def test_truncated_step_bootstraps_from_final_obs_with_its_memory() -> None:
+    net = make_recurrent_actor_critic(pgjax.make("CartPole-v1")[0].observation_space,
+                                      pgjax.make("CartPole-v1")[0].action_space, "lstm", 4,
+                                      (4,), shared=False)
+    params = net.init(jax.random.key(0), jnp.zeros(4))
+    k1, k2, k3 = jax.random.split(jax.random.key(1), 3)
+    memory = jax.tree.map(lambda m: jax.random.normal(k1, (3, 2) + m.shape[1:]),
+                          net.initial_memory(1))
+    obs = jax.random.normal(k2, (3, 2, 4))
+    final_obs = jax.random.normal(k3, (3, 2, 4))  # a truncation's real last observation
+    values, next_values = _recurrent_values(net, params, memory, obs, final_obs)
+    for t in range(3):
+        for b in range(2):
+            m = jax.tree.map(lambda x, t=t, b=b: x[t, b][None], memory)
+            after, _, v = net.apply(params, m, obs[t, b][None])
+            _, _, want = net.apply(params, after, final_obs[t, b][None])
+            np.testing.assert_allclose(float(values[t, b]), float(v[0]), atol=1e-5)
+            np.testing.assert_allclose(float(next_values[t, b]), float(want[0]), atol=1e-5)
+            # the memory matters: the same observation from a fresh memory is another value
+            _, _, fresh = net.apply(params, net.initial_memory(1), final_obs[t, b][None])
+            assert abs(float(fresh[0]) - float(want[0])) > 1e-6
+
+
+def test_tmaze_recurrent_solves_where_memoryless_cannot() -> None:
+    """The T-maze's cue is seen only at the first step: the best any memoryless policy can
+    reach is computed exactly (1.95); recurrent PPO reaches the optimum 4."""
+    env, params = pgjax.make("TMaze-v0", length=5)
+    best = exact.best_memoryless(env.unwrapped.model(params))
+    assert best.value == pytest.approx(1.95, abs=1e-3)
+    settings = {"env_options": {"length": 5}, "num_envs": 16, "num_steps": 32,
+                "total_steps": 60_000, "learning_rate": 3e-3, "eval_episodes": 50}
+    recurrent = pgjax.train("TMaze-v0", "ppo", seed=0, policy="gru", memory_size=16,
+                            hidden_sizes=(16,), **settings)
+    assert np.all(recurrent.eval_returns == 4.0)
+    # its own evaluation is Result.evaluate's (both carry the memory)
+    assert np.all(recurrent.evaluate(20, seed=3) == 4.0)
+
+
+def test_tmaze_memoryless_stays_at_its_bound() -> None:
+    """Memoryless PPO on the same budget: its greedy return cannot beat 1.95 in
+    expectation; over 200 evaluation episodes (each 4 or -0.1 at the junction, std about
+    2.05) the mean stays below 1.95 + 4 standard errors."""
+    result = pgjax.train("TMaze-v0", "ppo", seed=0, env_options={"length": 5}, num_envs=16,
+                         num_steps=32, total_steps=60_000, learning_rate=3e-3,
+                         eval_episodes=200)
+    assert result.eval_returns.mean() < 1.95 + 4 * 2.05 / np.sqrt(200)
+
+
+def test_aliased_gridworld_recurrent_beats_the_memoryless_optimum() -> None:
+    env, params = pgjax.make("AliasedGridworld-v0")
+    best = exact.best_memoryless(env.unwrapped.model(params))
+    result = pgjax.train("AliasedGridworld-v0", "ppo", seed=0, policy="gru", memory_size=16,
+                         hidden_sizes=(16,), num_envs=16, num_steps=32, total_steps=100_000,
+                         learning_rate=3e-3, eval_episodes=100, gamma=1.0)
+    assert result.eval_returns.mean() > best.value
+
+
+def test_position_only_cartpole_reaches_400() -> None:
+    result = pgjax.train("CartPole-v1", "ppo", seed=0, env_options={"observe": "positions"},
+                         policy="gru", memory_size=32, hidden_sizes=(32,), num_envs=16,
+                         num_steps=64, num_minibatches=4, total_steps=300_000,
+                         learning_rate=2e-3)
+    assert result.eval_returns.mean() >= 400
+
+
+@pytest.mark.parametrize(("settings", "match"), [
+    ({"sequence_length": 48, "num_steps": 128}, "sequence_length=48 does not divide"),
+    ({"num_minibatches": 3, "num_envs": 4}, "num_minibatches=3 does not divide the 4 sequences"),
+    ({"policy": "rnn"}, "policy"),
+])
+def test_bad_recurrent_settings_fail_before_compiling(settings: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        pgjax.make_trainer("CartPole-v1", "ppo", **{**SMALL, **settings})
+
+
+def test_recurrent_policy_is_refused_where_memory_is_not_carried() -> None:
+    with pytest.raises(ValueError, match="policy"):
+        pgjax.make_trainer("CartPole-v1", "reinforce", policy="gru")
+    trainer, hp = _trainer(num_envs=4, total_steps=512)
+    assert trainer.learner.initial_memory is not None
+    result = pgjax.train("CartPole-v1", "ppo", seed=0, **SMALL, num_envs=4, total_steps=512,
+                         eval_episodes=2)
+    with pytest.raises(ValueError, match="memory"):
+        result.policy(np.zeros(4, np.float32))
+
+
+def test_lstm_with_own_value_cell_trains_and_config_round_trips() -> None:
+    result = pgjax.train("CartPole-v1", "ppo", seed=0, policy="lstm", memory_size=8,
+                         hidden_sizes=(8,), head_sizes=(8,), shared_network=False,
+                         sequence_length=16, num_envs=4, num_steps=32, total_steps=2048,
+                         eval_episodes=2)
+    assert set(result.state.params) == {"policy", "value"}
+    assert result.config["policy"] == "lstm" and result.config["sequence_length"] == 16
+    again = pgjax.train(**{k: v for k, v in result.config.items()})
+    assert np.array_equal(np.asarray(again.eval_returns), np.asarray(result.eval_returns))
