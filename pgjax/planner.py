@@ -344,6 +344,7 @@ class Result:
         self.batched = batched
         self.run_dir: Path | None = None  # the run folder, with train(out=...)
         self.summary: dict[str, Any] | None = None  # the folder's summary.json
+        self._policies: dict[tuple[int, bool], Callable[..., Any]] = {}
 
     def _state_of(self, run: int) -> Any:
         if not self.batched:
@@ -356,16 +357,21 @@ class Result:
         return jax.tree.map(lambda x: x[run], self.state)
 
     def policy_for(self, run: int = 0, greedy: bool = True) -> Callable[..., Any]:
-        """The policy of run ``run`` (see ``policy``)."""
-        if self.trainer.learner.initial_memory is not None:
-            raise ValueError(MEMORY_NOT_SAVED)
-        return export_policy(self.trainer.learner, self._state_of(run), greedy)
+        """The policy of run ``run`` (see ``policy``), built once per run and mode (each
+        build is a new compiled function)."""
+        key = (int(run), bool(greedy))
+        if key not in self._policies:
+            self._policies[key] = export_policy(self.trainer.learner, self._state_of(run),
+                                                greedy)
+        return self._policies[key]
 
     @property
     def policy(self) -> Callable[..., Any]:
         """The trained greedy policy (of the first run): ``policy(obs) -> action`` for one
         observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``, the learner's
-        observation normalisation applied; numpy in, numpy out (JAX in, JAX out)."""
+        observation normalisation applied; numpy in, numpy out (JAX in, JAX out). A policy
+        with memory is ``policy(obs, memory=None) -> (action, memory)`` (``MemoryPolicy``;
+        ``None``: an episode's start)."""
         return self.policy_for(0)
 
     def evaluate(self, num_episodes: int = 100, greedy: bool = True, seed: int = 0
@@ -620,13 +626,9 @@ def _run_in_folder(p: Plan, callback: Callable[[Progress], None] | None,
         result = _drive_folder(p, path, callback, loggers, notify, phases)
         if is_primary():
             with phases("policy export"):
-                saved = save_run_policies(path, result)
+                save_run_policies(path, result)
             with phases("summary"):  # the second evaluation, when asked for
                 result.summary = folder_summary(result, spec, second_eval)
-            if not saved:
-                result.summary["policy"] = []
-                if notify is not None:
-                    notify(MEMORY_NOT_SAVED)
             result.summary["phases_s"] = dict(phases.seconds)
             write_json(path / "summary.json", result.summary)
             left = discard_replaced(path, moved)
@@ -702,18 +704,10 @@ def folder_summary(result: Result, spec: RunSpec, second_eval: bool) -> dict[str
                             steps, result.timing)
 
 
-MEMORY_NOT_SAVED = ("the policy has memory (policy gru or lstm): saved and exported "
-                    "policies of recurrent learners are not written yet; Result.evaluate "
-                    "and the run's own evaluation carry the memory")
-
-
-def save_run_policies(path: Path, result: Result) -> bool:
-    """Each run's final policy into ``path/policy/run-<i>`` (``pgjax.load_policy``);
-    false (nothing written) for a policy with memory."""
+def save_run_policies(path: Path, result: Result) -> None:
+    """Each run's final policy into ``path/policy/run-<i>`` (``pgjax.load_policy``)."""
     from pgjax.policies import save_policy
 
-    if result.trainer.learner.initial_memory is not None:
-        return False
 
     description = {key: result.config.get(key) for key in ("env", "algo", "env_options")}
     description["settings"] = {k: v for k, v in result.config.items() if k not in RUN_KEYS}
@@ -722,7 +716,6 @@ def save_run_policies(path: Path, result: Result) -> bool:
         save_policy(path / "policy" / f"run-{run_index}", result.trainer.learner,
                     result._state_of(run_index), {**description, "run": run_index,
                                                   "hparams": result.combos[run_index // seeds]})
-    return True
 
 
 __all__ = ["Plan", "Result", "RunSpec", "build", "plan", "resumed_spec", "run", "run_keys"]

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.envs.spaces import Box, Discrete
-from pgjax.export import policy_action
+from pgjax.export import MemoryPolicy, memory_policy_action, policy_action
 from pgjax.integrity import (
     IntegrityError,
     has_manifest,
@@ -82,6 +82,17 @@ def _act_fns(learner: Learner, state: Any) -> tuple[Any, Any]:
     return greedy, sample
 
 
+def _memory_act_fns(learner: Learner, state: Any) -> tuple[Any, Any]:
+    def greedy(obs: Array, memory: Any) -> tuple[Array, Any]:
+        return memory_policy_action(learner, state, obs, memory, True)
+
+    def sample(key_data: Array, obs: Array, memory: Any) -> tuple[Array, Any]:
+        return memory_policy_action(learner, state, obs, memory, False,
+                                    jax.random.wrap_key_data(key_data))
+
+    return greedy, sample
+
+
 def _export(fn: Any, *args: Any) -> bytes:
     from jax import export
 
@@ -118,14 +129,25 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
                                  "into a real folder: remove it")
     folder.mkdir(parents=True, exist_ok=True)
     no_links(folder)
-    greedy, sample = _act_fns(learner, state)
     from jax import export
 
     batch = export.symbolic_shape("b")
     obs = jax.ShapeDtypeStruct((*batch, *obs_space.shape), np.dtype(obs_space.dtype))
     key_data = jax.ShapeDtypeStruct((2,), np.uint32)
-    blobs = {"greedy.jaxexport": _export(greedy, obs),
-             "sample.jaxexport": _export(sample, key_data, obs)}
+    memory_info: list[dict[str, Any]] | None = None
+    if learner.initial_memory is None:
+        greedy, sample = _act_fns(learner, state)
+        blobs = {"greedy.jaxexport": _export(greedy, obs),
+                 "sample.jaxexport": _export(sample, key_data, obs)}
+    else:  # (obs[b], memory[b]) -> (action[b], memory[b]), one batch size for both
+        leaves, tree = jax.tree.flatten(jax.eval_shape(lambda: learner.initial_memory(1)))
+        memory = jax.tree.unflatten(tree, [jax.ShapeDtypeStruct((*batch, *x.shape[1:]),
+                                                                x.dtype) for x in leaves])
+        memory_info = [{"shape": list(x.shape[1:]), "dtype": str(np.dtype(x.dtype))}
+                       for x in leaves]
+        greedy_m, sample_m = _memory_act_fns(learner, state)
+        blobs = {"greedy.jaxexport": _export(greedy_m, obs, memory),
+                 "sample.jaxexport": _export(sample_m, key_data, obs, memory)}
     for name, blob in blobs.items():
         with atomic_open(folder / name, binary=True) as f:  # a fresh file, never one that is
             f.write(blob)  # there already (a hard link to elsewhere)
@@ -143,6 +165,7 @@ def save_policy(path: str | Path, learner: Learner, state: Any,
         "action_space": space_json(act_space),
         "observation_normalizer": _normalisers(learner, state),
         "parameters": {k: list(v.shape) for k, v in arrays.items()},
+        **({"memory": memory_info} if memory_info is not None else {}),
         "files": {"greedy": "greedy.jaxexport", "sample": "sample.jaxexport",
                   "params": "params.npz"},
         **dict(description or {}),
@@ -180,7 +203,9 @@ def policy_folder(path: str | Path, run: int = 0) -> Path:
 
 
 class LoadedPolicy:
-    """A saved policy: ``policy(obs, key=None) -> action``.
+    """A saved policy: ``policy(obs, key=None) -> action``; one with memory (recurrent):
+    ``policy(obs, key=None, memory=None) -> (action, memory)``, ``memory=None`` at an
+    episode's start (``has_memory``, ``initial_memory``).
 
     ``obs`` is one observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``; the action
     has the same leading shape. NumPy (or list) input gives NumPy output, JAX input JAX
@@ -232,8 +257,45 @@ class LoadedPolicy:
         self._obs_dtype = np.dtype(self.observation_space.get(
             "dtype", "int32" if self.observation_space["type"] == "Discrete" else "float32"))
         self._call = jax.jit(self._exported.call)
+        self._memory: MemoryPolicy | None = None
+        if self.info.get("memory") is not None:
+            self._memory = self._memory_policy(self.info["memory"])
 
-    def __call__(self, obs: Any, key: PRNGKey | Any = None) -> Any:
+    def _memory_policy(self, described: Any) -> MemoryPolicy:
+        """The ``MemoryPolicy`` over the exported program of a policy with memory (its
+        memory's structure from the program's inputs, its leaves from policy.json)."""
+        in_tree = self._exported.in_tree
+        count = in_tree.num_leaves  # type: ignore[attr-defined]
+        args, _ = jax.tree.unflatten(in_tree, [None] * count)
+        tree = jax.tree.structure(args[-1], is_leaf=lambda x: x is None)
+        leaves = [jax.ShapeDtypeStruct(tuple(d["shape"]), np.dtype(d["dtype"]))
+                  for d in described]
+        if len(leaves) != tree.num_leaves:  # type: ignore[attr-defined]
+            raise ValueError(f"{str(self.path / 'policy.json')!r} describes {len(leaves)} "
+                             "memory arrays; its program takes "
+                             f"{tree.num_leaves}")  # type: ignore[attr-defined]
+        call = self._call
+
+        def run(key_data: Any, obs: Any, memory: Any) -> tuple[Any, Any]:
+            return call(obs, memory) if key_data is None else call(key_data, obs, memory)
+
+        return MemoryPolicy(run, leaves, tree, self._obs_shape, self._obs_dtype, self.greedy)
+
+    @property
+    def has_memory(self) -> bool:
+        """Whether the policy has memory: then ``policy(obs, key=None, memory=None) ->
+        (action, memory)``."""
+        return self._memory is not None
+
+    def initial_memory(self, batch: int | None = None) -> Any:
+        """The memory at an episode's start (zeros), for one observation or ``batch``."""
+        if self._memory is None:
+            raise ValueError("this policy has no memory")
+        return self._memory.initial_memory(batch)
+
+    def __call__(self, obs: Any, key: PRNGKey | Any = None, memory: Any = None) -> Any:
+        if self._memory is not None:
+            return self._memory(obs, key, memory)
         is_jax = isinstance(obs, jax.Array)  # tracers are jax.Arrays too
         x = obs if is_jax else np.asarray(obs, self._obs_dtype)
         single = x.ndim == len(self._obs_shape)
@@ -308,11 +370,20 @@ def evaluate_policy(policy: LoadedPolicy, env: Any, params: Any = None, *,
     params = env.default_params if params is None else params
     cut = int(max_steps or env.max_episode_steps or 1000)
 
-    def act_fn(k: PRNGKey, obs: Array) -> tuple[Array, Array]:
+    def act_fn(k: PRNGKey, obs: Array, *memory: Any) -> Any:
+        logp = jnp.zeros(obs.shape[:1], jnp.float32)
+        if policy.has_memory:
+            action, new = policy(obs, None if policy.greedy else k, memory[0])
+            return action, logp, new
         action = policy(obs, k) if not policy.greedy else policy(obs)
-        return action, jnp.zeros(obs.shape[:1], jnp.float32)
+        return action, logp
 
-    run = jax.jit(lambda key: run_episodes(key, env, params, act_fn, int(num_episodes), cut)[0])
+    def first_memory(n: int) -> Any:
+        return jax.tree.map(jnp.asarray, policy.initial_memory(n))
+
+    initial = first_memory if policy.has_memory else None
+    run = jax.jit(lambda key: run_episodes(key, env, params, act_fn, int(num_episodes), cut,
+                                           None, initial)[0])
     return np.asarray(run(jax.random.key(int(seed))))
 
 
@@ -341,13 +412,15 @@ def evaluate_in_gymnasium(policy: LoadedPolicy, env_id: str, *, num_episodes: in
     try:
         for episode in range(int(num_episodes)):
             obs, _ = env.reset(seed=int(seed) + episode)
-            total, done = 0.0, False
+            total, done, memory = 0.0, False, None
             while not done:
-                if policy.greedy:
-                    action = policy(obs)
-                else:
+                k = None
+                if not policy.greedy:
                     key, k = jax.random.split(key)
-                    action = policy(obs, k)
+                if policy.has_memory:
+                    action, memory = policy(obs, k, memory)
+                else:
+                    action = policy(obs) if k is None else policy(obs, k)
                 action = action.item() if np.ndim(action) == 0 else action
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)

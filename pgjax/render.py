@@ -47,6 +47,7 @@ from pgjax.envs.drawing import (
     checked_action,
 )
 from pgjax.envs.registry import make
+from pgjax.export import MemoryPolicy
 from pgjax.planner import Result
 from pgjax.settings import check_count
 from pgjax.types import PRNGKey
@@ -131,13 +132,29 @@ def _act_fn(policy: Policy, env: Environment, deterministic: bool
             raise ValueError(f"the Result was trained on {policy.trainer.env.name} with spaces "
                              f"{trained}, which differ from {env.name}'s {env.spec}")
         exported = policy.policy_for(0, greedy=deterministic)
+        if isinstance(exported, MemoryPolicy):
+            return _remembering(exported, deterministic)
         if deterministic:
             return lambda key, obs: exported(obs)
         return lambda key, obs: exported(obs, key)
+    if isinstance(policy, MemoryPolicy) or getattr(policy, "has_memory", False):
+        return _remembering(policy, bool(getattr(policy, "greedy", deterministic)))
     if callable(policy):
         return lambda key, obs: policy(obs)
     raise ValueError(f"policy={policy!r} is not allowed: None (random actions), a "
                      "pgjax.Result or a function obs -> action")
+
+
+def _remembering(policy: Any, greedy: bool) -> Callable[[PRNGKey, np.ndarray], Any]:
+    """``act(key, obs)`` of a policy with memory over one episode: the memory starts at
+    the episode's start and is carried from step to step."""
+    held: dict[str, Any] = {"memory": None}
+
+    def act(key: PRNGKey, obs: np.ndarray) -> Any:
+        action, held["memory"] = policy(obs, None if greedy else key, held["memory"])
+        return action
+
+    return act
 
 
 # --------------------------------------------------------------------------- episode

@@ -187,23 +187,102 @@ def test_bad_recurrent_settings_fail_before_compiling(settings: dict, match: str
         pgjax.make_trainer("CartPole-v1", "ppo", **{**SMALL, **settings})
 
 
-def test_recurrent_policy_is_refused_where_memory_is_not_carried() -> None:
-    with pytest.raises(ValueError, match="policy"):
-        pgjax.make_trainer("CartPole-v1", "reinforce", policy="gru")
-    trainer, hp = _trainer(num_envs=4, total_steps=512)
-    assert trainer.learner.initial_memory is not None
-    result = pgjax.train("CartPole-v1", "ppo", seed=0, **SMALL, num_envs=4, total_steps=512,
-                         eval_episodes=2)
-    with pytest.raises(ValueError, match="memory"):
-        result.policy(np.zeros(4, np.float32))
+@pytest.mark.parametrize("algo", ["reinforce", "trpo", "ars_v2t"])
+def test_recurrent_policy_is_refused_by_methods_without_memory(algo: str) -> None:
+    with pytest.raises(ValueError, match=f"policy='gru' is not allowed for {algo}: "
+                       "recurrent policies"):
+        pgjax.make_trainer("CartPole-v1", algo, policy="gru")
 
 
-def test_lstm_with_own_value_cell_trains_and_config_round_trips() -> None:
+def test_lstm_with_own_value_cell_trains_and_config_round_trips(tmp_path) -> None:
+    import gymnasium
+
+    from pgjax.policies import evaluate_in_gymnasium
+
     result = pgjax.train("CartPole-v1", "ppo", seed=0, policy="lstm", memory_size=8,
-                         hidden_sizes=(8,), head_sizes=(8,), shared_network=False,
+                         hidden_sizes=(8,), head_sizes=(8,), shared_network=True,
                          sequence_length=16, num_envs=4, num_steps=32, total_steps=2048,
-                         eval_episodes=2)
-    assert set(result.state.params) == {"policy", "value"}
+                         eval_episodes=2, out=str(tmp_path / "run"))
+    assert set(result.state.params) == {"shared"}
     assert result.config["policy"] == "lstm" and result.config["sequence_length"] == 16
-    again = pgjax.train(**{k: v for k, v in result.config.items()})
+    config = {k: v for k, v in result.config.items() if k not in ("out", "resume")}
+    again = pgjax.train(**config)
     assert np.array_equal(np.asarray(again.eval_returns), np.asarray(result.eval_returns))
+    # the saved LSTM in gymnasium's own CartPole: the episodes of the in-memory policy
+    saved = evaluate_in_gymnasium(pgjax.load_policy(tmp_path / "run"), "CartPole-v1",
+                                  num_episodes=2, seed=7)
+    env = gymnasium.make("CartPole-v1")
+    for episode, want in enumerate(saved):
+        obs, _ = env.reset(seed=7 + episode)
+        total, done, memory = 0.0, False, None
+        while not done:
+            action, memory = result.policy(obs, memory=memory)
+            obs, reward, terminated, truncated, _ = env.step(int(action))
+            total += float(reward)
+            done = terminated or truncated
+        assert total == want
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory: pytest.TempPathFactory) -> tuple:
+    """A short GRU run on position-only CartPole, saved in a run folder (its returns vary
+    from episode to episode, so equal returns mean equal episodes)."""
+    out = tmp_path_factory.mktemp("recurrent") / "run"
+    result = pgjax.train("CartPole-v1", "ppo", seed=0, env_options={"observe": "positions"},
+                         **SMALL, num_envs=8, num_steps=32, total_steps=8192,
+                         learning_rate=2e-3, eval_episodes=4, out=str(out))
+    return result, out
+
+
+@pytest.mark.parametrize("greedy", [True, False])
+def test_saved_recurrent_policy_reproduces_result_evaluate(saved_run: tuple,
+                                                           greedy: bool) -> None:
+    from pgjax.policies import evaluate_policy
+
+    result, out = saved_run
+    policy = pgjax.load_policy(out, greedy=greedy)
+    assert policy.has_memory
+    env, params = pgjax.make("CartPole-v1", observe="positions")
+    got = evaluate_policy(policy, env, params, num_episodes=12, seed=5)
+    want = result.evaluate(12, greedy=greedy, seed=5)
+    assert len(set(want.tolist())) > 3  # episodes that differ
+    np.testing.assert_array_equal(got, want)
+
+
+def test_recurrent_policy_steps_with_its_memory(saved_run: tuple) -> None:
+    """``Result.policy`` and the loaded policy agree step by step on one episode, carrying
+    the memory; a policy fed a fresh memory at every step acts otherwise somewhere."""
+    result, out = saved_run
+    loaded = pgjax.load_policy(out)
+    exported = result.policy
+    env, params = pgjax.make("CartPole-v1", observe="positions")
+    state, ts = jax.jit(env.reset)(jax.random.key(0), params)
+    step = jax.jit(env.step)
+    m1 = m2 = None
+    forgetful = []
+    carried = []
+    for t in range(40):
+        obs = np.asarray(ts.obs)
+        a1, m1 = exported(obs, memory=m1)
+        a2, m2 = loaded(obs, memory=m2)
+        assert int(a1) == int(a2)
+        np.testing.assert_allclose(jax.tree.leaves(m1)[0], jax.tree.leaves(m2)[0], atol=1e-5)
+        carried.append(int(a1))
+        forgetful.append(int(exported(obs)[0]))
+        state, ts = step(jax.random.key(t), state, a1, params)
+        if bool(ts.terminated | ts.truncated):
+            break
+    assert carried != forgetful
+
+
+def test_pgjax_eval_of_a_recurrent_run(saved_run: tuple, capsys: pytest.CaptureFixture
+                                       ) -> None:
+    import json
+
+    from pgjax.cli import main
+
+    result, out = saved_run
+    assert main(["eval", str(out), "--episodes", "12", "--seed", "5"]) == 0
+    record = json.loads((out / "eval.json").read_text())
+    np.testing.assert_allclose(record["returns"], result.evaluate(12, seed=5))
+    assert "return" in capsys.readouterr().out

@@ -41,6 +41,7 @@ from pgjax.trainer import EvalConfig, TrainConfig
 from pgjax.types import Learner, RunShape
 
 ROLLOUT_MODES = ("episodes", "stream", "candidates")
+RECURRENT = ("gru", "lstm")
 
 
 @dataclass(frozen=True)
@@ -178,9 +179,10 @@ def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``.
 
     An entry's plain keys apply to every gradient learner that declares them and allows
-    the value (not to gradient-free methods, whose settings of the same names mean other things: observation
-    normalisation is ARS's V2); a key that is the name ``algo`` is registered under holds
-    a dict applying to that algorithm only (and wins over the plain keys).
+    the value (not to gradient-free methods, whose settings of the same names mean other
+    things: observation normalisation is ARS's V2); a key that is the name ``algo`` is
+    registered under holds a dict applying to that algorithm only (and wins over the
+    plain keys).
     """
     table = dict(ENV_DEFAULTS.get(env_name or "", {}))
     if algo.rollout_mode == "candidates":
@@ -191,8 +193,12 @@ def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     known = algo.settings()
     # a plain key applies where the setting allows its value: "policy": "linear" is the
     # REINFORCE family's linear policy, not one of PPO's policies (mlp, gru, lstm)
+    def allowed(name: str, value: Any) -> bool:
+        choices = known[name].rule.choices
+        return choices is None or value in choices
+
     return {k: v for k, v in table.items() if k in known and not isinstance(v, dict)
-            and (known[k].rule.choices is None or v in known[k].rule.choices)}
+            and allowed(k, v)}
 
 
 def unknown_settings(algo_name: str, algo: AlgoSpec, names: list[str]) -> ValueError:
@@ -217,6 +223,13 @@ def apply_settings(algo: AlgoSpec, settings: dict[str, Any], algo_name: str = "t
         ValueError: for a name that none of them declares, or a value not allowed.
     """
     known = algo.settings()
+    memory = settings.get("policy") in RECURRENT
+    if memory and ("policy" not in known or settings["policy"] not in
+                   (known["policy"].rule.choices or ())):
+        raise ValueError(
+            f"policy={settings['policy']!r} is not allowed for {algo_name}: recurrent "
+            "policies (gru, lstm) are trained by ppo, ppo_kl and a2c, whose updates replay "
+            "whole sequences; this method's policies have no memory")
     unknown = [k for k in settings if k not in known]
     if unknown:
         raise unknown_settings(algo_name, algo, unknown)
