@@ -16,6 +16,7 @@ from pgjax.envs.classic import (
 from pgjax.envs.core import Environment, EnvSpec, TabularModel, check_action, make_timestep
 from pgjax.envs.corridor import CorridorParams, ShortCorridor
 from pgjax.envs.gridworld import AliasedGridworld, Gridworld, GridworldParams
+from pgjax.envs.gymnax import register_gymnax_envs
 from pgjax.envs.registry import EnvFactory, env_factory, make, register, registered_envs
 from pgjax.envs.spaces import Box, Discrete
 from pgjax.envs.tabular import TabularEnv
@@ -23,6 +24,7 @@ from pgjax.envs.wrappers import AutoReset, EpisodeStats, TimeLimit, Wrapper
 
 register_brax_envs()  # here, above both modules: the registry imports no adapter (brax
 # itself is imported only when one of its tasks is made)
+register_gymnax_envs()  # likewise: gymnax is imported when a gymnax/ task is made
 
 __all__ = [
     "Acrobot",

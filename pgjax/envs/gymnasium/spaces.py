@@ -36,7 +36,7 @@ def to_gymnasium_space(space: Discrete | Box) -> Any:
         dtype = np.dtype(space.dtype)
         low = np.broadcast_to(np.asarray(space.low, np.float64), space.shape).astype(dtype)
         high = np.broadcast_to(np.asarray(space.high, np.float64), space.shape).astype(dtype)
-        return spaces.Box(low=low, high=high, shape=space.shape, dtype=dtype)
+        return spaces.Box(low=low, high=high, shape=space.shape, dtype=dtype.type)
     raise ValueError(f"space={space!r} is not allowed: a pgjax Discrete or Box")
 
 
