@@ -31,7 +31,8 @@ def _library_summary_kept(got: np.ndarray, want: np.ndarray) -> bool:
 
 # Settings added after the recording (issue 22's recurrent policies), with their defaults.
 NEW_SETTINGS = {"policy": "mlp", "memory_size": 128, "head_sizes": [],
-                "sequence_length": None}
+                "sequence_length": None, "torso": "mlp", "conv_channels": None,
+                "conv_kernels": None, "conv_strides": None}
 
 
 def _grew(new: object, old: object) -> bool:

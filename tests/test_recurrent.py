@@ -5,6 +5,7 @@ memory they had there, and a policy with memory solves what no memoryless policy
 from __future__ import annotations
 
 import functools
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -97,7 +98,7 @@ def test_sequence_minibatch_equals_a_hand_loop(short_rollout: tuple) -> None:
     obs, first, done = seq["obs"]
     assert obs.shape[:2] == (16, 8)  # 32 / 8 windows x 4 environments
     pick = jnp.array([13, 2, 7])  # a minibatch: any set of sequences, in any order
-    _, dist, values = replay_sequences(net, state.params, jax.tree.map(lambda m: m[pick], first),
+    dist, values = replay_sequences(net, state.params, jax.tree.map(lambda m: m[pick], first),
                                        obs[pick], done[pick])
     for row, s in enumerate(np.asarray(pick)):
         window, env = divmod(int(s), 4)
@@ -286,3 +287,25 @@ def test_pgjax_eval_of_a_recurrent_run(saved_run: tuple, capsys: pytest.CaptureF
     record = json.loads((out / "eval.json").read_text())
     np.testing.assert_allclose(record["returns"], result.evaluate(12, seed=5))
     assert "return" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(),
+                    reason="signal handlers are installed from the main thread only")
+def test_recurrent_run_stopped_and_resumed_equals_the_whole_run(tmp_path) -> None:
+    """The memory is part of the checkpointed carry: a GRU run stopped after chunk 2 of 4
+    and resumed is the uninterrupted run, bitwise."""
+    from test_runs import _interrupt_after, _same_tree
+
+    from pgjax.runs import TrainingInterrupted
+
+    settings = dict(SMALL, num_envs=4, num_steps=32, total_steps=4 * 4 * 32,
+                    num_minibatches=2, num_epochs=2, eval_episodes=3, num_chunks=4)
+    whole = pgjax.train("CartPole-v1", "ppo", out=tmp_path / "whole", **settings)
+    with pytest.raises(TrainingInterrupted):
+        pgjax.train("CartPole-v1", "ppo", out=tmp_path / "cut", callback=_interrupt_after(2),
+                    **settings)
+    resumed = pgjax.train(resume=tmp_path / "cut")
+    assert _same_tree(whole.state, resumed.state)
+    assert (tmp_path / "cut" / "metrics.jsonl").read_bytes() == (
+        tmp_path / "whole" / "metrics.jsonl").read_bytes()
+    assert np.array_equal(whole.eval_returns, resumed.eval_returns)

@@ -16,8 +16,11 @@ from pgjax.nets import (
     ACTIVATIONS,
     KERNEL_INITS,
     POLICY_STDS,
+    TORSOS,
+    ConvSpec,
     GaussianHead,
     Network,
+    conv_spec,
     make_policy,
     make_value,
 )
@@ -165,6 +168,27 @@ class NetworkSettings:
     squash: bool = setting(False, "tanh-squash Gaussian actions into the action space's "
                            "bounds (a bounded Box); without it actions are clipped to the "
                            "bounds at the environment")
+    torso: str = setting("mlp", "what reads the observation before the hidden layers: mlp "
+                         "(flattened), cnn (one 3x3 conv of 16, MinAtar's baseline) or "
+                         "nature_cnn (Mnih et al.'s three convs) for frames [H, W, C]",
+                         choices=TORSOS)
+    conv_channels: tuple[int, ...] | None = setting(None, "channels of each convolution "
+                                                    "(none: the torso's preset)", low=1)
+    conv_kernels: tuple[int, ...] | None = setting(None, "kernel size of each convolution "
+                                                   "(none: the torso's preset)", low=1)
+    conv_strides: tuple[int, ...] | None = setting(None, "stride of each convolution "
+                                                   "(none: the torso's preset)", low=1)
+
+    def conv(self) -> ConvSpec | None:
+        """The convolutional torso these settings describe (``None`` for ``"mlp"``)."""
+        if self.torso == "mlp":
+            for name in ("conv_channels", "conv_kernels", "conv_strides"):
+                if getattr(self, name) is not None:
+                    raise ValueError(f"{name}={list(getattr(self, name))} is allowed only "
+                                     "with torso='cnn' or 'nature_cnn'")
+            return None
+        return conv_spec(self.torso, self.conv_channels, self.conv_kernels,
+                         self.conv_strides)
 
     def gaussian_head(self) -> GaussianHead:
         """The Gaussian head these settings describe (``action_dim`` 0: the network
@@ -177,14 +201,15 @@ def policy_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp",
     """The policy network that ``cfg`` describes for ``spec`` (``make_policy``)."""
     return make_policy(spec.observation_space, spec.action_space, kind, cfg.hidden_sizes,
                        cfg.activation, min_prob, init_weights, cfg.kernel_init,
-                       cfg.gaussian_head())
+                       cfg.gaussian_head(), cfg.conv())
 
 
 def value_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp") -> Network:
     """The value network that ``cfg`` describes (``value_hidden_sizes`` or
     ``hidden_sizes``)."""
     sizes = cfg.value_hidden_sizes if cfg.value_hidden_sizes is not None else cfg.hidden_sizes
-    return make_value(spec.observation_space, kind, sizes, cfg.activation, cfg.kernel_init)
+    return make_value(spec.observation_space, kind, sizes, cfg.activation, cfg.kernel_init,
+                      cfg.conv() if kind == "mlp" else None)
 
 
 def learner_env_action(cfg: NetworkSettings, spec: EnvSpec) -> Callable[[Array], Array] | None:

@@ -42,7 +42,6 @@ from pgjax.nets import (
     make_shared_actor_critic,
 )
 from pgjax.normalize import RunningStats, init_stats, normalize, update_stats
-from pgjax.ops import reset_memory
 from pgjax.returns import (
     batch_advantages_and_targets,
     explained_variance,
@@ -252,7 +251,7 @@ def actor_critic_nets(cfg: ActorCriticConfig, spec: EnvSpec) -> ActorCriticNets:
         env_action = learner_env_action(cfg, spec)  # raises for squash on an unbounded Box
         shared = make_shared_actor_critic(spec.observation_space, spec.action_space,
                                           cfg.hidden_sizes, cfg.activation, cfg.kernel_init,
-                                          cfg.gaussian_head())
+                                          cfg.gaussian_head(), cfg.conv())
         return ActorCriticNets(Network(shared.init, lambda p, o: shared.apply(p, o)[0]),
                                Network(shared.init, lambda p, o: shared.apply(p, o)[1]),
                                shared, env_action)
@@ -335,7 +334,7 @@ def adapted_kl_coef(kl: Array, kl_coef: Array, kl_target: float | Array) -> Arra
 
 
 def replay_sequences(net: RecurrentNetwork, params: Any, memory: Any, obs: Array,
-                     done: Array) -> tuple[Any, Any, Array]:
+                     done: Array) -> tuple[Any, Array]:
     """Replay ``S`` sequences of ``W`` steps through a recurrent network, batch-major.
 
     Step ``t`` of a sequence sees ``obs[:, t]`` with memory ``m_t``; then
@@ -350,18 +349,10 @@ def replay_sequences(net: RecurrentNetwork, params: Any, memory: Any, obs: Array
         done: ``[S, W]`` the step ended its episode (terminated or truncated).
 
     Returns:
-        ``(memory [S, W, ...] each step saw, the distribution over [S, W, ...],
-        value [S, W])``.
+        ``(the distribution over [S, W, ...], value [S, W])``.
     """
 
-    def step(m: Any, xs: tuple[Array, Array]) -> tuple[Any, tuple[Any, Any, Array]]:
-        o, d = xs
-        new, dist, v = net.apply(params, m, o)
-        return reset_memory(new, d), (m, dist, v)
-
-    time_major = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (obs, done))
-    _, outs = jax.lax.scan(step, memory, time_major)
-    return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), outs)  # type: ignore[no-any-return]
+    return net.sequence(params, memory, obs, done)
 
 
 def _sequences(x: Array, window: int) -> Array:
@@ -433,8 +424,7 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
 
         def apply_fn(params: Any, inputs: tuple[Array, Any, Array]) -> tuple[Any, Array]:
             seq_obs, first, done = inputs
-            _, dist, v = replay_sequences(net, params, first, seq_obs, done)
-            return dist, v
+            return replay_sequences(net, params, first, seq_obs, done)
     else:
         flat = _flat_batch(obs, batch, adv, targets, values)
         apply_fn = nets.policy_and_value  # type: ignore[assignment]
@@ -553,7 +543,7 @@ def make_recurrent(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) ->
     net = make_recurrent_actor_critic(spec.observation_space, spec.action_space, cfg.policy,
                                       cfg.memory_size, cfg.hidden_sizes, cfg.head_sizes,
                                       cfg.activation, cfg.kernel_init, cfg.gaussian_head(),
-                                      cfg.shared_network)
+                                      cfg.shared_network, cfg.conv())
 
     def act(key: PRNGKey, state: ActorCriticState, obs: Any, deterministic: bool = False,
             memory: Any = None) -> tuple[Array, Array, Any]:

@@ -16,7 +16,7 @@ from pgjax.types import Array, PRNGKey
 
 NORTH, EAST, SOUTH, WEST = 0, 1, 2, 3
 _MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
-OBS_MODES = ("onehot", "coords", "walls")
+OBS_MODES = ("onehot", "coords", "walls", "pixels")
 
 DEFAULT_MAP = (
     "S...",
@@ -49,8 +49,10 @@ class Gridworld(TabularEnv):
     Goals and pits are terminal. Actions: ``0 N, 1 E, 2 S, 3 W``; a move into a wall or off
     the grid stays put. Episodes start uniformly over the ``S`` cells (over all free cells
     if there is none). Observations (``obs_mode``): ``"onehot"`` of the cell, ``"coords"``
-    (row, column scaled to [0, 1]) or ``"walls"`` (the 4-bit pattern N, E, S, W of blocked
-    moves, which aliases cells with the same surroundings).
+    (row, column scaled to [0, 1]), ``"walls"`` (the 4-bit pattern N, E, S, W of blocked
+    moves, which aliases cells with the same surroundings) or ``"pixels"``, an image
+    ``[H, W, 3]`` of the whole grid with one channel each for the agent, the walls and the
+    goals (1) and pits (-1): a task for a convolutional torso.
     """
 
     name = "Gridworld-v0"
@@ -98,6 +100,15 @@ class Gridworld(TabularEnv):
         elif obs_mode == "coords":
             scale = np.array([max(height - 1, 1), max(width - 1, 1)], np.float32)
             obs = np.array(cells, np.float32) / scale
+        elif obs_mode == "pixels":
+            frame = np.zeros((height, width, 3), np.float32)
+            for r, row in enumerate(rows):
+                for c, ch in enumerate(row):
+                    frame[r, c, 1] = ch == "#"
+                    frame[r, c, 2] = 1.0 if ch == "G" else -1.0 if ch == "P" else 0.0
+            obs = np.repeat(frame[None], len(cells), axis=0)
+            for i, (r, c) in enumerate(cells):
+                obs[i, r, c, 0] = 1.0
         else:
             obs = (nxt == np.arange(len(cells))[:, None]).astype(np.float32)
         self._obs = obs
@@ -127,7 +138,7 @@ class Gridworld(TabularEnv):
 
     @property
     def observation_space(self) -> Box:
-        return Box(0.0, 1.0, self._obs.shape[1:])
+        return Box(-1.0 if self.obs_mode == "pixels" else 0.0, 1.0, self._obs.shape[1:])
 
     @property
     def action_space(self) -> Discrete:
