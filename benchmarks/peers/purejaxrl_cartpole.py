@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from purejaxrl_common import episode_curve, purejaxrl_config  # beside this file (sys.path[0])
+
 SOURCE = Path(__file__).resolve().parent / ".purejaxrl"
 
 
@@ -29,15 +31,7 @@ def main() -> None:
     import numpy as np
     from ppo import make_train
 
-    config = {
-        "LR": cfg["learning_rate"], "NUM_ENVS": cfg["num_envs"], "NUM_STEPS": cfg["num_steps"],
-        "TOTAL_TIMESTEPS": cfg["total_steps"], "UPDATE_EPOCHS": cfg["num_epochs"],
-        "NUM_MINIBATCHES": cfg["num_minibatches"], "GAMMA": cfg["gamma"],
-        "GAE_LAMBDA": cfg["gae_lambda"], "CLIP_EPS": cfg["clip_eps"],
-        "ENT_COEF": cfg["entropy_coef"], "VF_COEF": cfg["value_coef"],
-        "MAX_GRAD_NORM": cfg["max_grad_norm"], "ACTIVATION": "tanh",
-        "ENV_NAME": "CartPole-v1", "ANNEAL_LR": True, "DEBUG": False,
-    }
+    config = {**purejaxrl_config(cfg), "ACTIVATION": "tanh"}
     key = jax.random.PRNGKey(cfg["seed"])
     t0 = time.perf_counter()
     compiled = jax.jit(make_train(dict(config))).lower(key).compile()
@@ -46,13 +40,7 @@ def main() -> None:
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(key))
     wall = time.perf_counter() - t1
-    info = out["metrics"]
-    done = np.asarray(info["returned_episode"])  # [updates, steps, envs]
-    returns = np.asarray(info["returned_episode_returns"])
-    ended = done.sum(axis=(1, 2))  # the mean return of the episodes ended in each update
-    with np.errstate(invalid="ignore", divide="ignore"):
-        curve = np.where(ended > 0, np.where(done, returns, 0.0).sum(axis=(1, 2)) / ended,
-                         np.nan)
+    curve = episode_curve(out["metrics"])
     steps = int(curve.shape[0]) * cfg["num_envs"] * cfg["num_steps"]
     hit = np.flatnonzero(curve >= 475)
     finite = curve[np.isfinite(curve)]

@@ -5,9 +5,10 @@
 #   .venv-rejax  rejax 0.1.3, which needs gymnax below 1.0 (old five-value step)
 #   .venv-evosax evosax 0.3.2 with gymnax 1.0.1 (which pulls gymnasium 1.3, so not pgjax's venv)
 #   .venv-cma    pycma (cma 4.5.0) with numpy, for benchmarks/blackbox.py
-#   .venv-purejaxrl  PureJaxRL's ppo.py (no package: its ppo.py and wrappers.py are copied
-#                into .purejaxrl/ from a copy of the luchris429/purejaxrl repository at
-#                commit 31756b19, named by PUREJAXRL_SRC: a checkout or a git directory),
+#   .venv-purejaxrl  PureJaxRL's ppo.py and ppo_rnn.py (no package: its ppo.py, ppo_rnn.py
+#                and wrappers.py are copied into .purejaxrl/ from a copy of the
+#                luchris429/purejaxrl repository at commit 31756b19, named by PUREJAXRL_SRC:
+#                a checkout or a git directory),
 #                on pgjax's locked jax, flax, optax and brax, with gymnax 0.0.9, distrax
 #                0.1.9 and navix 0.7.4 (its wrappers.py imports brax and navix)
 set -euo pipefail
@@ -29,7 +30,7 @@ python3 -m venv "$here/.venv-purejaxrl"
 purejaxrl_rev=31756b197773a52db763fdbe6d635e4b46522a73
 if [ -n "${PUREJAXRL_SRC:-}" ]; then
     mkdir -p "$here/.purejaxrl"
-    for f in ppo.py wrappers.py; do
+    for f in ppo.py ppo_rnn.py wrappers.py; do
         if [ -d "$PUREJAXRL_SRC/purejaxrl" ]; then  # a checkout
             cp "$PUREJAXRL_SRC/purejaxrl/$f" "$here/.purejaxrl/$f"
         else  # a git directory
@@ -37,7 +38,8 @@ if [ -n "${PUREJAXRL_SRC:-}" ]; then
         fi
     done
 else
-    echo "PUREJAXRL_SRC is not set: the PureJaxRL row of benchmarks/cartpole_ppo.py stays" \
-         "unavailable (set it to a copy of luchris429/purejaxrl and run this again)"
+    echo "PUREJAXRL_SRC is not set: the PureJaxRL rows of benchmarks/cartpole_ppo.py and" \
+         "benchmarks/recurrent_ppo.py stay unavailable (set it to a copy of" \
+         "luchris429/purejaxrl and run this again)"
 fi
 echo "peer environments ready in $here"

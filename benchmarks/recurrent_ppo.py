@@ -1,0 +1,280 @@
+"""Recurrent PPO: pgjax's GRU policy against PureJaxRL's ``ppo_rnn.py``, on CartPole-v1.
+
+Both systems train on PureJaxRL's own configuration of ``ppo_rnn.py``: CartPole-v1, 4 envs
+x 128 steps, 500,000 steps, 4 epochs of 4 minibatches (one environment's whole sequence per
+minibatch), lr 2.5e-4 annealed, gamma 0.99, lambda 0.95, clip 0.2 (value clip 0.2),
+entropy 0.01, value coefficient 0.5, max grad norm 0.5; one shared network of a Dense 128
++ ReLU embedding, a GRU of 128, and actor and critic heads of Dense 128 + ReLU each (pgjax:
+``policy="gru"``, ``memory_size=128``, ``hidden_sizes=(128,)``, ``head_sizes=(128,)``,
+``activation="relu"``, ``shared_network=True``). Then both on position-only CartPole (the
+velocities hidden: pgjax's ``env_options={"observe": "positions"}``, observation
+``[x, theta]``; PureJaxRL's gymnax CartPole wrapped to keep the same two indices, see
+``peers/purejaxrl_rnn_cartpole.py``), beside pgjax's memoryless PPO (``policy="mlp"``) on
+the same budget and a network as close as a memoryless one gets: the same shared torso
+of three ReLU layers of 128 (embedding, then a dense layer where the GRU was, then the
+heads' layer, shared here because an MLP's heads have no hidden layers of their own).
+
+PureJaxRL runs in its own environment (``benchmarks/peers/setup.sh`` builds
+``peers/.venv-purejaxrl`` and copies ``ppo_rnn.py``), as a subprocess that compiles the
+whole run ahead and times its first call; a missing environment gives rows with
+``status: unavailable``. pgjax runs as ``cartpole_ppo.py``'s one-chunk row does
+(``pgjax.train`` without a callback: one compiled program, no progress reports), so the
+two compare the same way. The runs go in interleaved pairs, pgjax and PureJaxRL on the
+same seed (pair ``i`` uses seed ``seed + i``; which system goes first alternates), so that
+a slow spell of a shared machine falls on both alike. Reported per task: the median
+steps/s of each system (compile excluded), the ratio pgjax / PureJaxRL of the medians and
+of each pair, and the final return of each: pgjax's greedy evaluation over
+``eval_episodes`` episodes (``final_return``) and, for both, the mean return of the
+training episodes that ended in the last iteration (``final_train_return``; PureJaxRL
+reports only that), averaged over the seeds. The PNG draws the training return against
+environment steps.
+
+``--quick`` (the test suite's smoke run) trains 2,048 steps once per system and runs the
+PureJaxRL peer on the position-only task only (its CartPole-v1 row says ``skipped``), so
+that the smoke run stays short while still going through the peer's shim and wrapper;
+``--peer-python PATH`` names another interpreter for the peer (a path that does not exist
+gives the ``unavailable`` rows). The JSON and PNG go to ``benchmarks/results/`` unless
+``--out DIR`` says otherwise. The full run::
+
+    python benchmarks/recurrent_ppo.py --repeats 3
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import parse_args, write_rows  # noqa: E402
+
+import pgjax  # noqa: E402
+from pgjax.writers import plot_curves  # noqa: E402
+
+PEERS = Path(__file__).parent / "peers"
+PEER_SCRIPT = "purejaxrl_rnn_cartpole.py"
+PEER_PYTHON = PEERS / ".venv-purejaxrl" / "bin" / "python"
+# the shared PPO configuration of benchmarks/cartpole_ppo.py, which is ppo_rnn.py's too
+SHARED: dict[str, Any] = {
+    "num_envs": 4, "num_steps": 128, "total_steps": 500_000, "num_epochs": 4,
+    "num_minibatches": 4, "learning_rate": 2.5e-4, "gamma": 0.99, "gae_lambda": 0.95,
+    "clip_eps": 0.2, "value_clip_eps": 0.2, "entropy_coef": 0.01, "value_coef": 0.5,
+    "max_grad_norm": 0.5, "eval_episodes": 100, "seed": 0,
+}
+RECURRENT: dict[str, Any] = {
+    "policy": "gru", "memory_size": 128, "hidden_sizes": (128,), "head_sizes": (128,),
+    "activation": "relu", "shared_network": True,
+}
+MEMORYLESS: dict[str, Any] = {
+    "policy": "mlp", "hidden_sizes": (128, 128, 128), "activation": "relu",
+    "shared_network": True,
+}
+TASKS = {"full": "CartPole-v1 recurrent PPO",
+         "positions": "CartPole-v1 positions only [x, theta] recurrent PPO"}
+
+
+def pgjax_settings(cfg: dict[str, Any], network: dict[str, Any]) -> dict[str, Any]:
+    """pgjax's settings of the configuration ``cfg`` with ``network``: every key but the
+    seed."""
+    return {**{k: v for k, v in cfg.items() if k != "seed"}, **network}
+
+
+def run_pgjax(cfg: dict[str, Any], observe: str, network: dict[str, Any], seed: int
+              ) -> dict[str, Any]:
+    """One pgjax training run on CartPole-v1 observing ``observe`` (``"full"`` or
+    ``"positions"``) with ``network``, as one compiled chunk without a callback (the way
+    PureJaxRL runs).
+
+    Returns:
+        The run's row: ``compile_s``, ``wall_s``, ``env_steps_per_s``, ``final_return``
+        (greedy evaluation), ``final_train_return`` and ``curve`` (``[env steps, training
+        return]`` per iteration).
+    """
+    result = pgjax.train("CartPole-v1", "ppo", seed=seed,
+                         env_options={"observe": observe} if observe != "full" else None,
+                         **pgjax_settings(cfg, network))
+    returns = np.asarray(result.metrics["episode_return"], np.float64)
+    steps = np.asarray(result.metrics["env_steps"], np.float64)
+    ended = np.asarray(result.metrics["num_episodes"]) > 0
+    train = returns[ended]
+    return {"system": f"pgjax {pgjax.__version__} ({network['policy']})",
+            "compile_s": result.timing["compile_s"], "wall_s": result.timing["run_s"],
+            "env_steps_per_s": result.timing["env_steps_per_s"],
+            "env_steps": result.timing["env_steps"], "seed": seed,
+            "final_return": float(np.mean(result.eval_returns)),
+            "final_train_return": float(train[-1]) if train.size else None,
+            "curve": [[int(s), float(r) if e else None]
+                      for s, r, e in zip(steps, returns, ended, strict=True)]}
+
+
+def run_peer(cfg: dict[str, Any], observe: str, seed: int, python: Path) -> dict[str, Any]:
+    """PureJaxRL's ``ppo_rnn.py`` on ``cfg`` in its own environment (``python``): its row,
+    or ``status: unavailable`` / ``failed`` with the reason."""
+    if not python.exists():
+        return {"status": "unavailable", "reason": f"{python} missing; run peers/setup.sh"}
+    if not (PEERS / ".purejaxrl" / "ppo_rnn.py").exists():
+        return {"status": "unavailable",
+                "reason": "peers/.purejaxrl/ppo_rnn.py missing; run peers/setup.sh with "
+                          "PUREJAXRL_SRC set"}
+    arg = json.dumps({**cfg, "seed": seed, "observe": observe})
+    proc = subprocess.run([str(python), str(PEERS / PEER_SCRIPT), arg], capture_output=True,
+                          text=True, timeout=7200)
+    if proc.returncode != 0:
+        return {"status": "failed", "reason": proc.stderr[-2000:]}
+    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    row["seed"] = seed
+    row["final_train_return"] = row["final_return"]  # PureJaxRL has no separate evaluation
+    return row
+
+
+def summarise(runs: list[dict[str, Any]], system: str) -> dict[str, Any]:
+    """One row from the repeated runs of a system: the run with the median steps/s (its
+    compile and wall times), every run's steps/s, and the final returns averaged over the
+    runs (seeds) with each one kept. Runs that did not train (a peer unavailable, failed or
+    skipped) give the first one's status and reason."""
+    timed = sorted((r for r in runs if r.get("env_steps_per_s")),
+                   key=lambda r: r["env_steps_per_s"])
+    if not timed:
+        return {"system": system, **runs[0], "compile_s": None, "wall_s": None,
+                "env_steps_per_s": None, "final_return": None, "final_train_return": None}
+    row = {k: v for k, v in timed[len(timed) // 2].items() if k not in ("curve", "seed")}
+    row["env_steps_per_s_runs"] = [r["env_steps_per_s"] for r in timed]
+    row["repeats"] = len(timed)
+    row["seeds"] = [r["seed"] for r in runs if r.get("env_steps_per_s")]
+    for key in ("final_return", "final_train_return"):
+        values = [r.get(key) for r in runs if r.get("env_steps_per_s")]
+        row[f"{key}_per_seed"] = values
+        known = [v for v in values if v is not None]
+        row[key] = float(np.mean(known)) if known else None
+    return row
+
+
+def interleaved_runs(cfg: dict[str, Any], repeats: int, quick: bool, python: Path
+                     ) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Every run, keyed by ``(task, system)``, in interleaved pairs (see the module
+    docstring); ``quick`` runs the peer on the position-only task only."""
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for i in range(repeats):
+        seed = cfg["seed"] + i
+        for observe in TASKS:
+            def pg(observe: str = observe, seed: int = seed) -> dict[str, Any]:
+                return run_pgjax(cfg, observe, RECURRENT, seed)
+
+            def peer(observe: str = observe, seed: int = seed) -> dict[str, Any]:
+                if quick and observe == "full":
+                    return {"status": "skipped",
+                            "reason": "--quick runs the peer on the position-only task only"}
+                return run_peer(cfg, observe, seed, python)
+
+            order = [("pgjax", pg), ("purejaxrl", peer)]
+            for name, fn in order if i % 2 == 0 else order[::-1]:
+                row = fn()
+                runs.setdefault((observe, name), []).append(row)
+                report(i, repeats, observe, name, row)
+            if observe == "positions":
+                row = run_pgjax(cfg, observe, MEMORYLESS, seed)
+                runs.setdefault((observe, "memoryless"), []).append(row)
+                report(i, repeats, observe, "memoryless", row)
+    return runs
+
+
+def report(i: int, repeats: int, observe: str, name: str, row: dict[str, Any]) -> None:
+    """Print one run's line."""
+    head = f"[{i + 1}/{repeats}] {observe} {name}:"
+    if not row.get("env_steps_per_s"):
+        print(f"{head} {row.get('status')} ({row.get('reason', '')[-300:]})")
+        return
+    print(f"{head} {row['env_steps_per_s']:,.0f} steps/s, compile {row['compile_s']:.1f}s, "
+          f"final return {row['final_return']}, last training return "
+          f"{row.get('final_train_return')}")
+
+
+def rows_of(cfg: dict[str, Any], runs: dict[tuple[str, str], list[dict[str, Any]]]
+            ) -> list[dict[str, Any]]:
+    """The JSON rows: per task pgjax's GRU row and PureJaxRL's (each with the speed ratio
+    pgjax / PureJaxRL, of the medians and of each pair), and on the position-only task the
+    memoryless PPO's row."""
+    rows = []
+    for observe, task in TASKS.items():
+        config = {**cfg, "observe": observe}
+        pg = summarise(runs[(observe, "pgjax")], f"pgjax {pgjax.__version__} (gru)")
+        peer = summarise(runs[(observe, "purejaxrl")], "PureJaxRL ppo_rnn.py")
+        ratio = per_pair = None
+        if pg["env_steps_per_s"] and peer["env_steps_per_s"]:
+            ratio = pg["env_steps_per_s"] / peer["env_steps_per_s"]
+            per_pair = [a["env_steps_per_s"] / b["env_steps_per_s"] for a, b in
+                        zip(runs[(observe, "pgjax")], runs[(observe, "purejaxrl")], strict=True)
+                        if b.get("env_steps_per_s")]
+        for row in (pg, peer):
+            row["speed_ratio_pgjax_to_purejaxrl"] = ratio
+            row["speed_ratio_per_pair"] = per_pair
+        pg["network"] = {**RECURRENT, "hidden_sizes": list(RECURRENT["hidden_sizes"]),
+                         "head_sizes": list(RECURRENT["head_sizes"])}
+        pg["final_return_kind"] = (f"greedy evaluation, {cfg['eval_episodes']} episodes "
+                                   "(final_train_return: last iteration's training episodes)")
+        rows += [{**pg, "task": task, "config": config},
+                 {**peer, "task": task, "config": config}]
+        if observe == "positions":
+            ml = summarise(runs[(observe, "memoryless")], f"pgjax {pgjax.__version__} (mlp)")
+            ml["network"] = {**MEMORYLESS, "hidden_sizes": list(MEMORYLESS["hidden_sizes"])}
+            ml["final_return_kind"] = pg["final_return_kind"]
+            rows.append({**ml, "task": task.replace("recurrent", "memoryless"),
+                         "config": config})
+    return rows
+
+
+def plot(runs: dict[tuple[str, str], list[dict[str, Any]]], path: Path) -> None:
+    """Training return against environment steps, every system and task (mean over the
+    seeds, a band of one standard deviation)."""
+    names = {"pgjax": "pgjax GRU", "purejaxrl": "PureJaxRL ppo_rnn.py",
+             "memoryless": "pgjax MLP (no memory)"}
+    curves = {}
+    for (observe, name), rs in runs.items():
+        pts = [r["curve"] for r in rs if r.get("curve")]
+        if not pts:
+            continue
+        n = min(len(p) for p in pts)
+        x = np.asarray([p[0] for p in pts[0][:n]], np.float64)
+        y = np.asarray([[np.nan if v is None else v for _, v in p[:n]] for p in pts],
+                       np.float64)
+        label = f"{names[name]}, {'positions only' if observe == 'positions' else 'full'}"
+        curves[label] = (x, y)
+    plot_curves(path, curves, "environment steps", "training episode return",
+                "Recurrent PPO on CartPole-v1 (full and positions only)",
+                hline=(500.0, "max"), fill="carry")
+
+
+def main() -> None:
+    def extra(parser: Any) -> None:
+        parser.add_argument("--repeats", type=int, default=3,
+                            help="interleaved pairs of runs per task (seeds seed .. seed + "
+                                 "repeats - 1); the median steps/s is reported (1 with "
+                                 "--quick)")
+        parser.add_argument("--peer-python", type=Path, default=PEER_PYTHON,
+                            help="the PureJaxRL environment's python (default: "
+                                 "peers/.venv-purejaxrl; a missing path: rows unavailable)")
+        parser.set_defaults(out=str(Path(__file__).parent / "results"))
+
+    args = parse_args(__doc__.split("\n")[0], extra)
+    cfg = dict(SHARED)
+    repeats = 1 if args.quick else max(1, args.repeats)
+    if args.quick:
+        cfg.update(total_steps=2048, eval_episodes=5)
+    runs = interleaved_runs(cfg, repeats, args.quick, args.peer_python)
+    rows = rows_of(cfg, runs)
+    for row in rows:
+        ratio = row.get("speed_ratio_pgjax_to_purejaxrl")
+        print(f"{row['task']} | {row['system']}: {row['env_steps_per_s']} steps/s, final "
+              f"return {row['final_return']}, last training return "
+              f"{row['final_train_return']}" + (f", pgjax/PureJaxRL {ratio:.2f}x"
+                                                if ratio and "pgjax" in row['system'] else ""))
+    write_rows(args.out, __file__, rows)
+    plot(runs, Path(args.out) / "recurrent_ppo.png")
+
+
+if __name__ == "__main__":
+    main()
