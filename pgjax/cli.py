@@ -526,6 +526,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_envs(args: argparse.Namespace) -> int:
     import pgjax
     from pgjax.envs.brax import install_problem, table_spec
+    from pgjax.envs.gymnax import PREFIX as GYMNAX
+    from pgjax.envs.gymnax import listed_spec
 
     import_modules(args.imports or [])
     names = pgjax.registered_envs()
@@ -534,8 +536,12 @@ def cmd_envs(args: argparse.Namespace) -> int:
         print(f"pgjax: warning: {problem}", file=sys.stderr)
     width = max(map(len, names), default=0)
     for name, desc in names.items():
-        # brax's sizes come from a table: making a brax environment would import brax
-        spec = table_spec(name) or pgjax.make(name)[0].spec
+        # brax's and gymnax's sizes come from tables: making one would import them
+        spec = table_spec(name) or listed_spec(name)
+        if spec is None and name.startswith(GYMNAX):  # one that needs a download to make
+            print(f"{name:{width}s}  (spaces known once made)  {desc}")
+            continue
+        spec = spec or pgjax.make(name)[0].spec
         print(f"{name:{width}s}  obs {spec.observation_space.shape}  act "
               f"{space_text(spec.action_space)}  {desc}")
     return 0

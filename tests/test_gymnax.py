@@ -124,11 +124,16 @@ def test_options_limits_and_bad_names() -> None:
         pgjax.make("gymnax/Breakout-Minatar")
 
 
-def test_import_pgjax_does_not_import_gymnax() -> None:
-    code = ("import sys, pgjax; pgjax.registered_envs(); "
-            "assert 'gymnax' not in sys.modules, 'gymnax imported'; "
-            "assert 'gymnax/Breakout-MinAtar' in pgjax.registered_envs()")
-    subprocess.run([sys.executable, "-c", code], check=True)
+def test_import_pgjax_and_pgjax_envs_do_not_import_gymnax() -> None:
+    code = ("import sys, pgjax; from pgjax.cli import main; pgjax.registered_envs(); "
+            "assert main(['envs']) == 0; "
+            "assert 'gymnax' not in sys.modules, 'gymnax imported'")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    line = next(x for x in out.splitlines() if x.startswith("gymnax/Breakout-MinAtar "))
+    assert "obs (10, 10, 4)  act Discrete(3)" in line
+    assert "(spaces known once made)" in next(
+        x for x in out.splitlines() if x.startswith("gymnax/MNISTBandit-bsuite "))
 
 
 def test_ppo_learns_gymnax_catch() -> None:
@@ -137,3 +142,24 @@ def test_ppo_learns_gymnax_catch() -> None:
     result = pgjax.train("gymnax/Catch-bsuite", "ppo", seed=0, num_envs=16, num_steps=32,
                          total_steps=60_000, learning_rate=1e-3, eval_episodes=50)
     assert result.eval_returns.mean() > 0.5
+
+
+@pytest.mark.parametrize("name", sorted(set(GYMNAX_ENVS) - {"MNISTBandit-bsuite"}))
+def test_listed_spaces_are_the_environments(name: str) -> None:
+    """``pgjax envs`` lists gymnax's spaces from a table (no import of gymnax): the table
+    is what making each environment gives."""
+    from pgjax.envs.gymnax import listed_spec
+
+    env, _ = pgjax.make(f"gymnax/{name}")
+    listed = listed_spec(f"gymnax/{name}")
+    assert listed is not None
+    for mine, theirs in zip(listed, env.spec, strict=True):
+        assert type(mine) is type(theirs) and mine.shape == theirs.shape
+        if hasattr(mine, "n"):
+            assert mine.n == theirs.n
+        else:  # bounds as listed, to float32's rounding of gymnax's
+            for bound in ("low", "high"):
+                np.testing.assert_allclose(
+                    np.broadcast_to(np.asarray(getattr(mine, bound), np.float64), mine.shape),
+                    np.broadcast_to(np.asarray(getattr(theirs, bound), np.float64),
+                                    theirs.shape), rtol=1e-6)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax.envs.core import Environment, make_timestep
+from pgjax.envs.core import Environment, EnvSpec, make_timestep
 from pgjax.envs.registry import (
     _check_max_steps,
     _check_option,
@@ -52,6 +52,44 @@ GYMNAX_ENVS = (
     "BernoulliBandit-misc", "GaussianBandit-misc", "Reacher-misc", "Swimmer-misc",
     "Pong-misc", "FrozenLake-misc",
 )
+
+
+# The spaces of each with its default params (``pgjax envs`` lists them without importing
+# gymnax; tests/test_gymnax.py checks them against the environments): the observation
+# shape (``None``: a Discrete index of that many values is given as ``n`` instead) and the
+# action space, Discrete ``n`` or a Box ``(size, low, high)``. MNISTBandit is left out:
+# it cannot be made without a download.
+_D, _B = "discrete", "box"
+LISTED_SPACES: dict[str, tuple[tuple[int, ...] | int, tuple[Any, ...]]] = {
+    "CartPole-v1": ((4,), (_D, 2)), "Pendulum-v1": ((3,), (_B, 1, -2.0, 2.0)),
+    "Acrobot-v1": ((6,), (_D, 3)), "MountainCar-v0": ((2,), (_D, 3)),
+    "MountainCarContinuous-v0": ((2,), (_B, 1, -1.0, 1.0)),
+    "Asterix-MinAtar": ((10, 10, 4), (_D, 5)), "Breakout-MinAtar": ((10, 10, 4), (_D, 3)),
+    "Freeway-MinAtar": ((10, 10, 7), (_D, 3)), "Seaquest-MinAtar": ((10, 10, 10), (_D, 6)),
+    "SpaceInvaders-MinAtar": ((10, 10, 6), (_D, 4)), "Catch-bsuite": ((10, 5), (_D, 3)),
+    "DeepSea-bsuite": ((8, 8), (_D, 2)), "MemoryChain-bsuite": ((3,), (_D, 2)),
+    "UmbrellaChain-bsuite": ((3,), (_D, 2)), "DiscountingChain-bsuite": ((2,), (_D, 5)),
+    "SimpleBandit-bsuite": ((1, 1), (_D, 11)), "FourRooms-misc": ((4,), (_D, 4)),
+    "MetaMaze-misc": ((15,), (_D, 4)), "PointRobot-misc": ((6,), (_B, 2, -0.1, 0.1)),
+    "BernoulliBandit-misc": ((4,), (_D, 2)), "GaussianBandit-misc": ((4,), (_D, 2)),
+    "Reacher-misc": ((8,), (_B, 2, -1.0, 1.0)), "Swimmer-misc": ((16,), (_B, 2, -1.0, 1.0)),
+    "Pong-misc": ((30, 40, 3), (_D, 3)), "FrozenLake-misc": (16, (_D, 4)),
+}
+
+
+def listed_spec(name: str) -> EnvSpec | None:
+    """The spaces of registered name ``name`` (``"gymnax/Breakout-MinAtar"``) with the
+    default params, from ``LISTED_SPACES`` without importing gymnax; ``None`` for a name
+    that is not listed there."""
+    entry = LISTED_SPACES.get(name[len(PREFIX):]) if name.startswith(PREFIX) else None
+    if entry is None:
+        return None
+    obs, act = entry
+    observation: Discrete | Box = (Discrete(obs) if isinstance(obs, int)
+                                   else Box(-np.inf, np.inf, obs))
+    action: Discrete | Box = (Discrete(act[1]) if act[0] == _D
+                              else Box(act[2], act[3], (act[1],)))
+    return EnvSpec(observation, action)
 
 
 class GymnaxInstallError(DependencyError):
@@ -219,5 +257,5 @@ def register_gymnax_envs() -> None:
                  "limit as pgjax's TimeLimit; options: its EnvParams fields, max_steps")
 
 
-__all__ = ["GYMNAX_ENVS", "GymnaxEnv", "GymnaxInstallError", "make_gymnax",
-           "register_gymnax_envs"]
+__all__ = ["GYMNAX_ENVS", "LISTED_SPACES", "GymnaxEnv", "GymnaxInstallError", "listed_spec",
+           "make_gymnax", "register_gymnax_envs"]
