@@ -21,8 +21,10 @@ from pgjax.types import TimeStep
 
 
 @pytest.mark.parametrize(
-    "name", [n for n in sorted(pgjax.registered_envs()) if not n.startswith("brax/")])
+    "name", [n for n in sorted(pgjax.registered_envs())
+             if not n.startswith(("brax/", "gymnax/"))])
 def test_check_env_passes_on_every_registered_env(name: str) -> None:
+    # gymnax's environments: tests/test_gymnax.py (check_env on every one that can be made)
     # brax environments take tens of seconds each to compile: tests/test_brax.py checks
     # one per backend
     env, params = pgjax.make(name)
@@ -194,8 +196,8 @@ def test_action_outside_space_is_rejected_eagerly() -> None:
 def test_gridworld_map_validation_and_observations() -> None:
     with pytest.raises(ValueError, match="unknown cells"):
         pgjax.envs.Gridworld(("S.X",))
-    with pytest.raises(ValueError, match="obs_mode='pixels'"):
-        pgjax.envs.Gridworld(obs_mode="pixels")
+    with pytest.raises(ValueError, match="obs_mode='rgb'"):
+        pgjax.envs.Gridworld(obs_mode="rgb")
     env = pgjax.envs.Gridworld(("S.G",), obs_mode="coords")
     model = env.model(env.default_params)
     np.testing.assert_allclose(np.asarray(model.obs), [[0, 0], [0, 0.5], [0, 1]])

@@ -75,9 +75,15 @@ def _made(name: str, **options: Any) -> tuple[pgjax.Environment, Any]:
 _GYM_BRAX_DEFAULT = ("brax/inverted_pendulum", "brax/ant", "brax/swimmer")
 
 
+# gymnax's environments are checked by tests/test_gymnax.py; two of them here, through
+# gymnasium (a vector and a MinAtar frame)
+_GYMNAX_HERE = ("gymnax/CartPole-v1", "gymnax/Breakout-MinAtar")
+
+
 @pytest.mark.parametrize("name", [
     n if not n.startswith("brax/") or n in _GYM_BRAX_DEFAULT
-    else pytest.param(n, marks=pytest.mark.slow) for n in sorted(pgjax.registered_envs())])
+    else pytest.param(n, marks=pytest.mark.slow) for n in sorted(pgjax.registered_envs())
+    if not n.startswith("gymnax/") or n in _GYMNAX_HERE])
 def test_gymnasium_check_env_passes(name: str, request: pytest.FixtureRequest,
                                     tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its model warnings to ./MUJOCO_LOG.TXT
@@ -101,7 +107,8 @@ def test_gymnasium_check_env_passes(name: str, request: pytest.FixtureRequest,
 
 
 @pytest.mark.parametrize("name", [n for n in pgjax.registered_envs()
-                                  if not n.startswith("brax/")])
+                                  if not n.startswith(("brax/", "gymnax/"))
+                                  or n in _GYMNAX_HERE])
 def test_spaces_match_exactly(name: str) -> None:
     pg_env, _ = _made(name)
     for pg_space in (pg_env.observation_space, pg_env.action_space):
