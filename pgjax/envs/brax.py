@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from pgjax.envs.core import Environment, EnvSpec, make_timestep
-from pgjax.envs.registry import _check_max_steps, close_match, register
+from pgjax.envs.registry import _check_max_steps, check_known_options, register
 from pgjax.envs.spaces import Box
 from pgjax.envs.wrappers import TimeLimit
 from pgjax.types import Array, DependencyError, PRNGKey, TimeStep
@@ -359,14 +359,7 @@ def make_brax(
     check_install()
     cls = _brax_class(info)
     allowed = constructor_options(cls)
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        shown = sorted({*allowed, "max_steps"})
-        match = close_match(unknown[0], shown)
-        hint = f" Did you mean {match!r}?" if match else ""
-        raise ValueError(
-            f"{where}: unknown setting(s) {unknown}; allowed: {', '.join(shown)}.{hint}"
-        )
+    check_known_options(where, options, allowed)
     env: Environment = BraxEnv(cls(backend=backend, **options), where)
     if limit is not None:
         env = TimeLimit(env, limit)

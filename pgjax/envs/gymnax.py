@@ -33,6 +33,7 @@ from pgjax.envs.registry import (
     _check_option,
     _param_values,
     _replace_params,
+    check_known_options,
     close_match,
     register,
 )
@@ -221,13 +222,7 @@ def make_gymnax(env_name: str, max_steps: int | None | str = "gymnax", **options
         raise ValueError(f"{where} cannot be made here: gymnax's make failed "
                          f"({type(exc).__name__}: {str(exc)[:200]})") from exc
     values = _param_values(params)
-    unknown = sorted(set(options) - set(values))
-    if unknown:
-        shown = sorted({*values, "max_steps"})
-        match = close_match(unknown[0], shown)
-        hint = f" Did you mean {match!r}?" if match else ""
-        raise ValueError(f"{where}: unknown setting(s) {unknown}; allowed: "
-                         f"{', '.join(shown)}.{hint}")
+    check_known_options(where, options, values)
     checked = {k: _check_option(where, k, v, values[k]) for k, v in options.items()}
     params = _replace_params(params, checked)
     if max_steps == "gymnax":

@@ -103,6 +103,19 @@ def make(name: str, **kwargs: Any) -> tuple[Environment, Any]:
     return _REGISTRY[name](**kwargs)
 
 
+def check_known_options(where: str, options: Any, allowed: Any) -> None:
+    """Raise ``ValueError`` naming the ``options`` not in ``allowed`` (and ``max_steps``),
+    with the closest allowed name; the adapters' (brax, gymnax) one check of options."""
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        shown = sorted({*allowed, "max_steps"})
+        match = close_match(unknown[0], shown)
+        hint = f" Did you mean {match!r}?" if match else ""
+        raise ValueError(
+            f"{where}: unknown setting(s) {unknown}; allowed: {', '.join(shown)}.{hint}"
+        )
+
+
 def _check_max_steps(value: Any, where: str) -> int | None:
     if value is None:
         return None
