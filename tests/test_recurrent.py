@@ -188,11 +188,65 @@ def test_bad_recurrent_settings_fail_before_compiling(settings: dict, match: str
         pgjax.make_trainer("CartPole-v1", "ppo", **{**SMALL, **settings})
 
 
-@pytest.mark.parametrize("algo", ["reinforce", "trpo", "ars_v2t"])
+@pytest.mark.parametrize("algo", ["actor_critic", "trpo", "ars_v2t"])
 def test_recurrent_policy_is_refused_by_methods_without_memory(algo: str) -> None:
     with pytest.raises(ValueError, match=f"policy='gru' is not allowed for {algo}: "
                        "recurrent policies"):
         pgjax.make_trainer("CartPole-v1", algo, policy="gru")
+
+
+@pytest.mark.parametrize("setting", [{"per_step_updates": True}, {"min_prob": 0.1},
+                                     {"policy_init": (0.0,) * 8}])
+def test_recurrent_reinforce_refuses_what_needs_a_memoryless_policy(setting: dict) -> None:
+    name = next(iter(setting))
+    with pytest.raises(ValueError, match=f"{name}=.* is not allowed with policy='gru': a "
+                       "recurrent policy is updated once per batch of whole episodes"):
+        pgjax.make_trainer("CartPole-v1", "reinforce", policy="gru", **setting)
+
+
+def test_recurrent_reinforce_replays_each_episode_from_its_start() -> None:
+    """The update's log-probabilities (whole episodes replayed from the initial memory)
+    are the behaviour's, step for step, on every live step of episodes of different
+    lengths; the memory after an episode's end does not reach the next column."""
+    from pgjax.algos.reinforce import _scores
+    from pgjax.rollout import rollout_episodes
+
+    trainer, hp = pgjax.make_trainer("TMaze-v0", "reinforce_baseline", **SMALL, num_envs=6,
+                                     env_options={"length": 3})
+    learner = trainer.learner
+    env, params = pgjax.make("TMaze-v0", length=3)
+    wrapped = training_env(env, episode_mode=True)
+    state = learner.init(jax.random.key(0), hp)
+    carry = reset_batch(jax.random.key(1), wrapped, params, 6)
+    carry = carry._replace(memory=learner.initial_memory(6))
+
+    def act_fn(k, obs, memory):
+        return learner.act(k, state, obs, False, memory)
+
+    _, batch = jax.jit(lambda c: rollout_episodes(jax.random.key(2), wrapped, params, act_fn,
+                                                  c, 20))(carry)
+    valid = np.asarray(batch.valid)
+    assert len(set(valid.sum(0).tolist())) > 1  # episodes of different lengths
+    parts = learner.update.args[0]  # the learner's pieces (functools.partial)
+    log_prob, _ = _scores(parts, state.policy_params, batch.obs, batch.action,
+                          batch.terminated | batch.truncated)
+    np.testing.assert_allclose(np.asarray(log_prob)[valid], np.asarray(batch.log_prob)[valid],
+                               atol=1e-6)
+    # a memoryless replay of the same steps is another policy
+    fresh = jax.vmap(lambda o, a: parts.memory.apply(state.policy_params,
+                                                     learner.initial_memory(6), o)[1]
+                     .log_prob(a))(batch.obs, batch.action)
+    assert not np.allclose(np.asarray(fresh)[valid], np.asarray(batch.log_prob)[valid])
+
+
+def test_tmaze_recurrent_reinforce_solves_where_memoryless_cannot() -> None:
+    """REINFORCE with a learned baseline and a GRU: the optimum 4 on the T-maze of length 3
+    (a memoryless policy's best is 1.95, ``exact.best_memoryless``)."""
+    result = pgjax.train("TMaze-v0", "reinforce_baseline", seed=0, policy="gru",
+                         memory_size=16, hidden_sizes=(16,), env_options={"length": 3},
+                         num_envs=16, total_steps=200_000, learning_rate=1e-2,
+                         eval_episodes=50)
+    assert np.all(result.eval_returns == 4.0)
 
 
 def test_lstm_with_own_value_cell_trains_and_config_round_trips(tmp_path) -> None:

@@ -228,8 +228,8 @@ def apply_settings(algo: AlgoSpec, settings: dict[str, Any], algo_name: str = "t
                    (known["policy"].rule.choices or ())):
         raise ValueError(
             f"policy={settings['policy']!r} is not allowed for {algo_name}: recurrent "
-            "policies (gru, lstm) are trained by ppo, ppo_kl and a2c, whose updates replay "
-            "whole sequences; this method's policies have no memory")
+            "policies (gru, lstm) are trained by ppo, ppo_kl, a2c and the reinforce family, "
+            "whose updates replay whole sequences; this method's policies have no memory")
     unknown = [k for k in settings if k not in known]
     if unknown:
         raise unknown_settings(algo_name, algo, unknown)

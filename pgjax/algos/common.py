@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pgjax.distributions import env_action
+from pgjax.distributions import env_action, sample_action
 from pgjax.envs.core import EnvSpec
 from pgjax.nets import (
     ACTIVATIONS,
@@ -20,6 +20,7 @@ from pgjax.nets import (
     ConvSpec,
     GaussianHead,
     Network,
+    RecurrentNetwork,
     conv_spec,
     make_policy,
     make_value,
@@ -194,6 +195,33 @@ class NetworkSettings:
         """The Gaussian head these settings describe (``action_dim`` 0: the network
         factories fill in the action space's)."""
         return GaussianHead(0, self.policy_std, self.init_log_std, self.min_std, self.squash)
+
+
+def memory_size_setting() -> Any:
+    """The ``memory_size`` setting of a learner with recurrent policies."""
+    return setting(128, "features of the recurrent cell (policy gru or lstm)", low=1)
+
+
+def head_sizes_setting() -> Any:
+    """The ``head_sizes`` setting of a learner with recurrent policies."""
+    return setting((), "hidden layers after the recurrent cell, in each head (policy gru "
+                   "or lstm)", low=1)
+
+
+def recurrent_act(net: RecurrentNetwork, params: Any, key: PRNGKey, obs: Any,
+                  deterministic: bool, memory: Any, kind: str) -> tuple[Array, Array, Any]:
+    """One step of a policy with memory: ``(action[B, ...], log_prob[B], memory)`` after
+    seeing ``obs[B, *obs_shape]`` with ``memory`` (leaves ``[B, ...]``).
+
+    Raises:
+        ValueError: without ``memory`` (``Learner.initial_memory`` gives it).
+    """
+    if memory is None:
+        raise ValueError(f"policy={kind!r} has memory: act needs memory= "
+                         "(Learner.initial_memory gives the state at an episode start)")
+    memory, dist, _ = net.apply(params, memory, obs)
+    action, log_prob = sample_action(dist, key, deterministic)
+    return action, log_prob, memory
 
 
 def policy_network(cfg: NetworkSettings, spec: EnvSpec, kind: str = "mlp",

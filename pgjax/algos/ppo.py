@@ -26,10 +26,13 @@ from pgjax.algos.common import (
     OPTIMIZERS,
     NetworkSettings,
     check_minibatches,
+    head_sizes_setting,
     learner_env_action,
     linear_decay,
     make_optimizer,
+    memory_size_setting,
     policy_network,
+    recurrent_act,
     sgd_epochs,
     value_network,
 )
@@ -96,10 +99,8 @@ class ActorCriticConfig(NetworkSettings):
                           "an MLP torso of hidden_sizes, a cell of memory_size, then the "
                           "heads; trained on whole sequences of environments)",
                           choices=POLICIES)
-    memory_size: int = setting(128, "features of the recurrent cell (policy gru or lstm)",
-                               low=1)
-    head_sizes: tuple[int, ...] = setting((), "hidden layers after the recurrent cell, in "
-                                          "each head (policy gru or lstm)", low=1)
+    memory_size: int = memory_size_setting()
+    head_sizes: tuple[int, ...] = head_sizes_setting()
     sequence_length: int | None = setting(None, "steps a recurrent update backpropagates "
                                           "through, each sequence from the memory stored "
                                           "at its first step (none: the rollout length; "
@@ -547,12 +548,8 @@ def make_recurrent(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) ->
 
     def act(key: PRNGKey, state: ActorCriticState, obs: Any, deterministic: bool = False,
             memory: Any = None) -> tuple[Array, Array, Any]:
-        if memory is None:
-            raise ValueError(f"policy={cfg.policy!r} has memory: act needs memory= "
-                             "(Learner.initial_memory gives the state at an episode start)")
-        memory, dist, _ = net.apply(state.params, memory, _prepare(cfg, state, obs))
-        action, log_prob = sample_action(dist, key, deterministic)
-        return action, log_prob, memory
+        return recurrent_act(net, state.params, key, _prepare(cfg, state, obs),
+                             deterministic, memory, cfg.policy)
 
     return Learner(init=functools.partial(_init, cfg, net, spec, int(shape.num_envs)),
                    act=act,

@@ -16,6 +16,11 @@ Updates are either one per batch of episodes (``per_step_updates=False``) with t
 unbiased estimator ``(1/N) sum_episodes sum_t w_t grad log pi(a_t | s_t)``, or, as in the
 book's pseudocode, one per time step inside each episode (``per_step_updates=True``).
 The Monte-Carlo gradient estimator on its own is ``pgjax.estimators.estimate_gradient``.
+
+With ``policy="gru"`` or ``"lstm"`` the policy has memory: each episode starts from zeros,
+the rollout carries the memory step by step, and the batch update replays every episode
+from its start (backpropagation through the whole episode). The baseline stays a
+function of the current observation (any such function leaves the estimator unbiased).
 """
 
 from __future__ import annotations
@@ -33,15 +38,25 @@ from flax import struct
 from pgjax.algos.common import (
     OPTIMIZERS,
     NetworkSettings,
+    head_sizes_setting,
     learner_env_action,
     make_optimizer,
+    memory_size_setting,
     policy_network,
+    recurrent_act,
 )
 from pgjax.distributions import sample_action
 from pgjax.envs.core import EnvSpec
 from pgjax.envs.spaces import Box
 from pgjax.estimators import ESTIMATORS, step_weights
-from pgjax.nets import Network, make_value
+from pgjax.nets import (
+    CELLS,
+    ConvSpec,
+    Network,
+    RecurrentNetwork,
+    make_recurrent_actor_critic,
+    make_value,
+)
 from pgjax.ops import block_length, global_norm, masked_mean, scan_blocks
 from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
@@ -58,7 +73,12 @@ class ReinforceConfig(NetworkSettings):
                              "reward_to_go (G_t)", choices=ESTIMATORS)
     baseline: str = setting("learned", "baseline: none, learned b(s) or average of the "
                             "weights", choices=BASELINES)
-    policy: str = setting("mlp", "policy network", choices=("linear", "mlp"))
+    policy: str = setting("mlp", "policy network: linear, mlp (no memory), gru or lstm "
+                          "(recurrent: an MLP torso of hidden_sizes, a cell of memory_size, "
+                          "then the head; each episode replayed from its start)",
+                          choices=("linear", "mlp") + CELLS)
+    memory_size: int = memory_size_setting()
+    head_sizes: tuple[int, ...] = head_sizes_setting()
     baseline_net: str = setting("mlp", "learned baseline network", choices=("linear", "mlp"))
     optimizer: str = setting("adam", "policy optimiser (sgd reproduces the book)",
                              choices=OPTIMIZERS)
@@ -79,6 +99,15 @@ class ReinforceConfig(NetworkSettings):
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if self.policy in CELLS:
+            for name, value, plain in (("per_step_updates", self.per_step_updates, False),
+                                       ("policy_init", self.policy_init, None),
+                                       ("min_prob", self.min_prob, 0.0)):
+                if value != plain:
+                    raise ValueError(
+                        f"{name}={value!r} is not allowed with policy={self.policy!r}: a "
+                        "recurrent policy is updated once per batch of whole episodes, "
+                        f"replayed from their start (allowed: {name}={plain!r})")
 
 
 @struct.dataclass
@@ -118,12 +147,13 @@ class Baseline(NamedTuple):
 
 def make_baseline(kind: str, spec: EnvSpec, net: str = "mlp",
                   hidden_sizes: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                  optimizer: str = "adam", kernel_init: str = "orthogonal") -> Baseline:
+                  optimizer: str = "adam", kernel_init: str = "orthogonal",
+                  conv: ConvSpec | None = None) -> Baseline:
     """The baseline of ``kind`` (``"none"``, ``"learned"`` or ``"average"``).
 
     A learned baseline is the value network ``net`` regressed on the weights with
-    ``optimizer`` at ``hparams.baseline_learning_rate``; the average is the running mean
-    of all weights seen.
+    ``optimizer`` at ``hparams.baseline_learning_rate`` (after ``conv``'s convolutions
+    when given: image observations); the average is the running mean of all weights seen.
     """
     zero = jnp.zeros((), jnp.float32)
     if kind == "none":
@@ -140,7 +170,8 @@ def make_baseline(kind: str, spec: EnvSpec, net: str = "mlp",
 
         return Baseline(lambda key, h: (zero, zero), lambda s, obs: s[0], fit_average,
                         fit_first=True)
-    value = make_value(spec.observation_space, net, hidden_sizes, activation, kernel_init)
+    value = make_value(spec.observation_space, net, hidden_sizes, activation, kernel_init,
+                       conv if net == "mlp" else None)
     dummy = spec.observation_space.dummy()
 
     def tx(h: Any) -> optax.GradientTransformation:
@@ -194,13 +225,15 @@ class ReinforceState(NamedTuple):
 
 
 class _Parts(NamedTuple):
-    """What REINFORCE's pieces share: the settings, the policy, the baseline."""
+    """What REINFORCE's pieces share: the settings, the policy (``memory`` for a
+    recurrent one, ``policy`` otherwise), the baseline."""
 
     cfg: ReinforceConfig
-    policy: Network
+    policy: Network | None
     baseline: Any
     learned: bool
     dummy_obs: Any
+    memory: RecurrentNetwork | None = None
 
 
 def _policy_tx(m: _Parts, h: ReinforceHParams) -> optax.GradientTransformation:
@@ -208,12 +241,36 @@ def _policy_tx(m: _Parts, h: ReinforceHParams) -> optax.GradientTransformation:
 
 def _init(m: _Parts, key: PRNGKey, hparams: ReinforceHParams) -> ReinforceState:
     k_pi, k_b = jax.random.split(key)
-    pp = m.policy.init(k_pi, m.dummy_obs)
+    net = m.memory if m.memory is not None else m.policy
+    assert net is not None
+    pp = net.init(k_pi, m.dummy_obs)
     return ReinforceState(pp, _policy_tx(m, hparams).init(pp), m.baseline.init(k_b, hparams))
 
 def _act(m: _Parts, key: PRNGKey, state: ReinforceState, obs: Any,
-         deterministic: bool = False) -> tuple[Array, Array]:
+         deterministic: bool = False, memory: Any = None) -> tuple[Any, ...]:
+    if m.memory is not None:
+        return recurrent_act(m.memory, state.policy_params, key, obs, deterministic, memory,
+                             m.cfg.policy)
+    assert m.policy is not None
     return sample_action(m.policy.apply(state.policy_params, obs), key, deterministic)
+
+def _scores(m: _Parts, p: Any, obs: Any, action: Array, done: Array | None
+            ) -> tuple[Array, Array]:
+    """``(log pi(a|.)[...], entropy[...])`` of the batch's steps: of each observation
+    alone, or, for a policy with memory, of ``[T, N]`` whole episodes replayed from the
+    initial memory (``done[T, N]`` resets it after an episode's last step)."""
+    if m.memory is None:
+        assert m.policy is not None
+        dist = m.policy.apply(p, obs)
+        return dist.log_prob(action), dist.entropy()
+    assert done is not None
+
+    def swap(x: Array) -> Array:
+        return jnp.swapaxes(x, 0, 1)
+
+    dist, _ = m.memory.sequence(p, m.memory.initial_memory(done.shape[1]), swap(obs),
+                                swap(done))
+    return swap(dist.log_prob(swap(action))), swap(dist.entropy())
 
 def _weights(m: _Parts, state: ReinforceState, batch: Transition,
              hparams: ReinforceHParams) -> tuple[Array, Array]:
@@ -224,16 +281,16 @@ def _weights(m: _Parts, state: ReinforceState, batch: Transition,
     return step_weights(batch, hparams.gamma, m.cfg.estimator, fv, m.cfg.discount_weights)
 
 def _policy_step(m: _Parts, pp: Any, opt: Any, obs: Any, action: Array, adv: Array, valid: Array,
-                num_episodes: int, entropy_denominator: Array, hparams: ReinforceHParams
-                ) -> tuple[Any, Any, Array]:
+                num_episodes: int, entropy_denominator: Array, hparams: ReinforceHParams,
+                done: Array | None = None) -> tuple[Any, Any, Array]:
     """One optimiser step on ``-(1/N) sum valid A log pi - c H``; where no step is
     valid the parameters and optimiser state are kept. Returns ``[grad norm,
     policy loss, entropy]``."""
 
     def loss_fn(p: Any) -> tuple[Array, tuple[Array, Array]]:
-        dist = m.policy.apply(p, obs)
-        pg = -jnp.sum(jnp.where(valid, adv * dist.log_prob(action), 0.0)) / num_episodes
-        ent = jnp.sum(jnp.where(valid, dist.entropy(), 0.0)) / entropy_denominator
+        log_prob, entropy = _scores(m, p, obs, action, done)
+        pg = -jnp.sum(jnp.where(valid, adv * log_prob, 0.0)) / num_episodes
+        ent = jnp.sum(jnp.where(valid, entropy, 0.0)) / entropy_denominator
         return pg - hparams.entropy_coef * ent, (pg, ent)
 
     grads, (pg, ent) = jax.grad(loss_fn, has_aux=True)(pp)
@@ -257,7 +314,7 @@ def _batch_update(m: _Parts, state: ReinforceState, batch: Transition, hparams: 
     num_valid = jnp.maximum(jnp.sum(batch.valid), 1).astype(jnp.float32)
     pp, p_opt, sums = _policy_step(m, state.policy_params, state.policy_opt_state, batch.obs,
                                   batch.action, adv, batch.valid, num_episodes, num_valid,
-                                  hparams)
+                                  hparams, batch.terminated | batch.truncated)
     metrics = {"policy_loss": sums[1], "baseline_loss": b_loss, "entropy": sums[2],
                "grad_norm": sums[0]}
     return ReinforceState(pp, p_opt, b_state), metrics
@@ -323,21 +380,35 @@ def make_reinforce(spec: EnvSpec, config: ReinforceConfig, shape: RunShape) -> L
             trainer gives it: whole episodes of up to ``num_steps`` steps).
 
     Returns:
-        A ``Learner`` (episode-mode rollouts).
+        A ``Learner`` (episode-mode rollouts); with a recurrent policy it has
+        ``initial_memory`` and its ``act`` takes and returns the memory.
     """
     cfg = config
-    policy = reinforce_policy(spec, cfg)
+    memory = policy = None
+    if cfg.policy in CELLS:
+        # the actor-critic's cell with one torso; its value head is left untrained (the
+        # baseline is its own network of the observation)
+        memory = make_recurrent_actor_critic(spec.observation_space, spec.action_space,
+                                             cfg.policy, cfg.memory_size, cfg.hidden_sizes,
+                                             cfg.head_sizes, cfg.activation,
+                                             cfg.kernel_init, cfg.gaussian_head(), True,
+                                             cfg.conv())
+    else:
+        policy = reinforce_policy(spec, cfg)
     sizes = cfg.value_hidden_sizes if cfg.value_hidden_sizes is not None else cfg.hidden_sizes
     baseline = make_baseline(cfg.baseline, spec, cfg.baseline_net, sizes, cfg.activation,
-                             cfg.baseline_optimizer, cfg.kernel_init)
+                             cfg.baseline_optimizer, cfg.kernel_init, cfg.conv())
     learned = cfg.baseline == "learned"
-    m = _Parts(cfg, policy, baseline, learned, spec.observation_space.dummy())
+    m = _Parts(cfg, policy, baseline, learned, spec.observation_space.dummy(), memory)
+    distribution = None if policy is None else (
+        lambda s, o: policy.apply(s.policy_params, o))
 
     return Learner(init=functools.partial(_init, m), act=functools.partial(_act, m),
                    update=functools.partial(_update, m), rollout_mode="episodes",
-                   distribution=lambda s, o: policy.apply(s.policy_params, o),
+                   distribution=distribution,
                    value=(lambda s, o: baseline.value(s.baseline, o)) if learned else None,
-                   spec=spec, env_action=learner_env_action(cfg, spec))
+                   spec=spec, env_action=learner_env_action(cfg, spec),
+                   initial_memory=None if memory is None else memory.initial_memory)
 
 
 def reinforce_policy(spec: EnvSpec, config: ReinforceConfig | None = None) -> Network:
