@@ -146,3 +146,63 @@ def best_memoryless(model: TabularModel, num_restarts: int = 16, num_steps: int 
     obs_probs = np.asarray(jax.nn.softmax(logits[best]))
     return MemorylessOptimum(float(values[best]), obs_probs[np.asarray(index)], observations,
                              obs_probs)
+
+
+def best_with_memory(model: TabularModel, horizon: int) -> float:
+    """The best expected return of any policy that remembers everything it has observed,
+    over the first ``horizon`` steps: the optimum a policy with memory can reach.
+
+    Exact finite-horizon planning over beliefs (the distribution over states given the
+    observations and actions so far; the episode's end is observed): ``V_h(b) = max_a
+    [r(b, a) + gamma sum_o P(o | b, a) V_{h-1}(b'_{a,o})]``. Beliefs are kept as exact
+    sums of the model's probabilities and shared between histories that reach the same
+    one, which keeps the search small on the tabular tasks shipped here (deterministic
+    moves; a model whose beliefs never repeat grows as ``(A K)^horizon``, K distinct
+    observations). With ``horizon`` the task's time limit this is the optimum under it;
+    on a fully observed task it is the MDP's optimal value.
+
+    Args:
+        model: the MDP with its observations (``env.model(params)`` of a ``TabularEnv``).
+        horizon: steps (the time limit), at least 1.
+
+    Returns:
+        The optimal expected return from the start distribution (a float).
+
+    Raises:
+        ValueError: for ``horizon`` below 1.
+    """
+    if int(horizon) < 1:
+        raise ValueError(f"horizon={horizon} must be at least 1 (the steps to plan over)")
+    trans = np.asarray(model.transitions, np.float64)
+    rewards = np.asarray(model.rewards, np.float64)
+    live = ~np.asarray(model.terminal, bool)
+    flat = np.asarray(model.obs, np.float64).reshape(trans.shape[0], -1)
+    _, obs_id = np.unique(flat, axis=0, return_inverse=True)
+    obs_id = obs_id.reshape(-1)
+    gamma = float(model.gamma)
+    memo: dict[tuple[bytes, int], float] = {}
+
+    def value(belief: np.ndarray, steps: int) -> float:
+        """``V`` of a normalised belief over live states with ``steps`` left."""
+        key = (np.round(belief, 12).tobytes(), steps)
+        if key in memo:
+            return memo[key]
+        best = -np.inf
+        for a in range(trans.shape[1]):
+            total = float(belief @ rewards[:, a])
+            if steps > 1:
+                nxt = (belief @ trans[:, a, :]) * live
+                for o in np.unique(obs_id[nxt > 0]):
+                    mass = np.where(obs_id == o, nxt, 0.0)
+                    p = float(mass.sum())
+                    total += gamma * p * value(mass / p, steps - 1)
+            best = max(best, total)
+        memo[key] = best
+        return best
+
+    start = np.asarray(model.start, np.float64) * live
+    result = 0.0
+    for o in np.unique(obs_id[start > 0]):
+        mass = np.where(obs_id == o, start, 0.0)
+        result += float(mass.sum()) * value(mass / mass.sum(), int(horizon))
+    return result

@@ -100,3 +100,41 @@ def test_bandit_and_rps_objectives() -> None:
     assert abs(float(exact.objective(m, uniform))) < 1e-6
     paper = jnp.zeros((2, 3)).at[:, 1].set(1.0)  # vs (0.5, 0.25, 0.25): 0.5 - 0.25
     assert float(exact.objective(m, paper)) == pytest.approx(0.25, abs=1e-6)
+
+
+def _finite_horizon_optimum(model, horizon: int) -> float:
+    """Value iteration of the fully observed MDP over ``horizon`` steps."""
+    trans = np.asarray(model.transitions, np.float64)
+    rewards = np.asarray(model.rewards, np.float64)
+    v = np.zeros(trans.shape[0])
+    for _ in range(horizon):
+        v = np.max(rewards + model.gamma * trans @ v, axis=1)
+    return float(np.asarray(model.start, np.float64) @ v)
+
+
+@pytest.mark.parametrize("slip", [0.0, 0.2])
+def test_best_with_memory_is_the_mdp_optimum_when_states_are_observed(slip: float) -> None:
+    """One-hot observations (slippery moves too): the belief is the state, so the plan
+    with memory is finite-horizon value iteration's optimum."""
+    env = pgjax.envs.Gridworld(gamma=0.9)
+    model = env.model(env.default_params.replace(slip_prob=slip))
+    for horizon in (1, 3, 12):
+        assert exact.best_with_memory(model, horizon) == pytest.approx(
+            _finite_horizon_optimum(model, horizon), abs=1e-9)
+
+
+def test_best_with_memory_on_the_aliased_tasks() -> None:
+    """By hand: the aliased gridworld's optimum with memory is 2.6 steps (a grey start
+    gambles east, 2 or 4 steps; c0 and c4 take 3; c2 one), against 3.8 without memory;
+    the T-maze's is the goal, 4, against 1.95 (test_recurrent.py computes both bounds)."""
+    env, params = pgjax.make("AliasedGridworld-v0")
+    model = env.unwrapped.model(params)
+    with_memory = exact.best_with_memory(model, 100)
+    assert with_memory == pytest.approx(-2.6, abs=1e-6)
+    assert with_memory > exact.best_memoryless(model).value + 1.0
+    env, params = pgjax.make("TMaze-v0", length=4)
+    assert exact.best_with_memory(env.unwrapped.model(params), 100) == pytest.approx(4.0)
+    # too short a horizon to reach the junction: nothing is earned
+    assert exact.best_with_memory(env.unwrapped.model(params), 3) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="horizon=0 must be at least 1"):
+        exact.best_with_memory(model, 0)
