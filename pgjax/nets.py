@@ -136,6 +136,39 @@ def check_conv(conv: ConvSpec, obs_shape: tuple[int, ...]) -> tuple[int, ...]:
     return h, w, c
 
 
+def patches(x: Array, kernel: int, stride: int) -> Array:
+    """The ``kernel x kernel`` windows of frames ``x[..., H, W, C]`` at ``stride`` (no
+    padding), each flattened in ``(row, column, channel)`` order: ``[..., H', W', k k C]``
+    with ``H' = (H - k) // stride + 1`` (likewise ``W'``).
+
+    Plain slices: a convolution is then one matrix product whose gradient is one too.
+    XLA's CPU convolution is several times slower, and slower still inside a loop such
+    as the update's minibatch scan (its kernel gradient most of all).
+    """
+    rows = (x.shape[-3] - kernel) // stride + 1
+    cols = (x.shape[-2] - kernel) // stride + 1
+    return jnp.concatenate(
+        [x[..., i:i + stride * (rows - 1) + 1:stride, j:j + stride * (cols - 1) + 1:stride, :]
+         for i in range(kernel) for j in range(kernel)], axis=-1)
+
+
+class _ConvLayer(nn.Module):
+    """A ``VALID`` convolution with ``flax.linen.Conv``'s parameters (``kernel[k, k, C,
+    F]``, ``bias[F]``) and results, computed as windows times the flattened kernel."""
+
+    features: int
+    kernel: int
+    stride: int
+    kernel_init: Callable[..., Array]
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        k = self.kernel
+        w = self.param("kernel", self.kernel_init, (k, k, x.shape[-1], self.features))
+        b = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return patches(x, k, self.stride) @ w.reshape(-1, self.features) + b
+
+
 class _Conv(nn.Module):
     spec: ConvSpec
     kernel_init: str = "orthogonal"
@@ -143,11 +176,10 @@ class _Conv(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         x = jnp.asarray(x, jnp.float32)
-        for ch, k, st in zip(self.spec.channels, self.spec.kernels, self.spec.strides,
-                             strict=True):
-            x = jax.nn.relu(nn.Conv(ch, (k, k), (st, st), padding="VALID",
-                                    kernel_init=_kernel(self.kernel_init,
-                                                        float(np.sqrt(2))))(x))
+        init = _kernel(self.kernel_init, float(np.sqrt(2)))
+        for i, (ch, k, st) in enumerate(zip(self.spec.channels, self.spec.kernels,
+                                            self.spec.strides, strict=True)):
+            x = jax.nn.relu(_ConvLayer(ch, k, st, init, name=f"Conv_{i}")(x))
         return x.reshape(x.shape[:-3] + (-1,))
 
 

@@ -41,6 +41,28 @@ def test_conv_shapes_match_flax() -> None:
     assert check_conv(CONV_PRESETS["nature_cnn"], (84, 84, 4)) == (7, 7, 64)
 
 
+@pytest.mark.parametrize(("shape", "kernel", "stride"), [((10, 10, 4), 3, 1),
+                                                         ((21, 19, 3), 8, 4),
+                                                         ((9, 9, 2), 4, 2)])
+def test_convolution_is_flaxs(shape: tuple, kernel: int, stride: int) -> None:
+    """The windows-times-kernel convolution equals ``flax.linen.Conv`` (VALID) with the
+    same parameters, and so does its kernel gradient."""
+    import flax.linen as nn
+
+    from pgjax.nets import _ConvLayer
+
+    x = jax.random.normal(jax.random.key(0), (3, *shape))
+    ours = _ConvLayer(5, kernel, stride, nn.initializers.lecun_normal())
+    flax = nn.Conv(5, (kernel, kernel), (stride, stride), padding="VALID")
+    params = flax.init(jax.random.key(1), x)
+    params = jax.tree.map(lambda p: p + 0.1, params)  # a bias that is not zero
+    np.testing.assert_allclose(ours.apply(params, x), flax.apply(params, x), atol=1e-5)
+    loss = lambda net: lambda p: jnp.sum(jnp.sin(net.apply(p, x)))  # noqa: E731
+    for a, b in zip(jax.tree.leaves(jax.grad(loss(ours))(params)),
+                    jax.tree.leaves(jax.grad(loss(flax))(params)), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-4)
+
+
 def test_cnn_ppo_solves_the_pixel_gridworld() -> None:
     """From frames alone: the shortest safe path (5 moves, four -1 steps and the goal's +10)
     returns 6, the optimum."""
