@@ -163,3 +163,30 @@ def test_listed_spaces_are_the_environments(name: str) -> None:
                     np.broadcast_to(np.asarray(getattr(mine, bound), np.float64), mine.shape),
                     np.broadcast_to(np.asarray(getattr(theirs, bound), np.float64),
                                     theirs.shape), rtol=1e-6)
+
+
+def test_minatar_states_are_drawn_from_their_frames() -> None:
+    """A MinAtar state's picture is its frame: a cell where a channel is set shows that
+    channel's colour (the latest set channel on top), an empty cell the background; games
+    without frames cannot be drawn."""
+    from matplotlib import colormaps
+
+    from pgjax.envs.drawing import StateDrawer, can_draw
+
+    env, params = pgjax.make("gymnax/Breakout-MinAtar")
+    assert can_draw(env)
+    assert not can_draw(pgjax.make("gymnax/Catch-bsuite")[0])  # a [10, 5] grid, no channels
+    state, ts = env.unwrapped.reset_env(jax.random.key(0), params)
+    frame = np.asarray(ts.obs)  # [10, 10, 4]
+    picture = StateDrawer(env, params, 100, 100).frames([state])[0]
+    assert picture.shape == (100, 100, 3)
+    palette = np.asarray(colormaps["tab10"](np.arange(10)))[:, :3] * 255
+    shown = 0
+    for i in range(10):
+        for j in range(10):
+            pixel = picture[i * 10 + 5, j * 10 + 5].astype(float)
+            on = np.flatnonzero(frame[i, j])
+            want = palette[on[-1]] if on.size else np.full(3, 0x11)
+            np.testing.assert_allclose(pixel, want, atol=3)
+            shown += bool(on.size)
+    assert shown >= 30  # the bricks, the paddle and the ball

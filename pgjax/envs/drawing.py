@@ -21,6 +21,7 @@ from pgjax.envs.cartpole import CartPole
 from pgjax.envs.classic import Acrobot, MountainCarBase, Pendulum
 from pgjax.envs.core import Environment, check_action
 from pgjax.envs.gridworld import Gridworld
+from pgjax.envs.gymnax import GymnaxEnv
 from pgjax.envs.spaces import Box, Discrete
 
 if TYPE_CHECKING:
@@ -42,13 +43,16 @@ _ACCENT = "#c0533a"
 
 def _supported_text() -> str:
     names = ", ".join(name for _, name, _ in _DRAWERS)
-    return f"{names} and brax/<name> (any BraxEnv)"
+    return (f"{names}, brax/<name> (any BraxEnv) and gymnax/<name> with image "
+            "observations (MinAtar's)")
 
 
 def _drawer_factory(env: Environment) -> Callable[[Environment, Any], Drawer] | None:
     for cls, _, factory in _DRAWERS:
         if isinstance(env, cls):
             return factory
+    if isinstance(env, GymnaxEnv) and len(env.observation_space.shape) == 3:
+        return _frames  # MinAtar's games: their [H, W, C] frames
     return None
 
 
@@ -219,6 +223,30 @@ def _gridworld(env: Environment, params: Any) -> Drawer:
                 if ch in "GP":
                     ax.text(j, i, ch, ha="center", va="center", color=_INK, fontsize=12)
         ax.add_patch(Circle((c, r), 0.3, color="#3a6ea5", zorder=3))
+
+    return draw
+
+
+def _frames(env: Environment, params: Any) -> Drawer:
+    """A gymnax environment's frame ``[H, W, C]`` (its ``get_obs`` of the state), each
+    channel in its own colour, a later channel over an earlier one (MinAtar's own
+    pictures colour the channels so)."""
+    from matplotlib import colormaps
+    from matplotlib.colors import to_rgb
+
+    game = cast(GymnaxEnv, env)
+    channels = int(game.observation_space.shape[-1])
+    palette = np.asarray(colormaps["tab10"](np.arange(channels) % 10))[:, :3]
+    background = np.asarray(to_rgb("#111111"))
+
+    def draw(ax: Axes, state: Any) -> None:
+        frame = np.asarray(game.env.get_obs(state, params), np.float64)
+        rows, cols = frame.shape[:2]
+        picture = np.broadcast_to(background, (rows, cols, 3)).copy()
+        for c in range(channels):
+            picture[frame[..., c] > 0] = palette[c]
+        ax.imshow(picture, extent=(-0.5, cols - 0.5, rows - 0.5, -0.5), interpolation="nearest")
+        _axes(ax, (-0.5, cols - 0.5), (-0.5, rows - 0.5), invert_y=True)
 
     return draw
 
