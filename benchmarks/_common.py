@@ -11,14 +11,17 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 REQUIRED = ("system", "task", "config", "compile_s", "wall_s", "env_steps_per_s")
+PEERS = Path(__file__).parent / "peers"
 
 
 def parse_args(
@@ -60,3 +63,53 @@ def write_rows(out_dir: str, script: str, rows: list[dict[str, Any]]) -> Path:
     target.write_text(json.dumps(rows, indent=2))
     print(f"wrote {target}")
     return target
+
+
+def run_peer(script: str, python: Path, cfg: dict[str, Any], needs: tuple[Path, ...] = (),
+             timeout: float = 7200) -> dict[str, Any]:
+    """A peer's runner ``peers/<script>`` in the peer's environment (``python``), given
+    ``cfg`` as JSON: the JSON row it prints last, or ``status: unavailable`` (``python``
+    or one of the files ``needs`` missing) or ``failed`` with the reason."""
+    for path in (python, *needs):
+        if not path.exists():
+            return {"status": "unavailable",
+                    "reason": f"{path} missing; run benchmarks/peers/setup.sh"}
+    proc = subprocess.run([str(python), str(PEERS / script), json.dumps(cfg)],
+                          capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        return {"status": "failed", "reason": proc.stderr[-2000:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def summarise_runs(runs: list[dict[str, Any]], system: str,
+                   results: tuple[str, ...] = ("final_return", "final_train_return")
+                   ) -> dict[str, Any]:
+    """One row from the repeated runs of a system: the run with the median steps/s (its
+    compile and wall times), every run's steps/s, and each of ``results`` averaged over
+    the runs (seeds) with every run's value kept (``<name>_per_seed``). Runs that did not
+    train (a peer unavailable, failed or skipped) give the first one's status and reason."""
+    timed = sorted((r for r in runs if r.get("env_steps_per_s")),
+                   key=lambda r: r["env_steps_per_s"])
+    if not timed:
+        return {"system": system, **runs[0], "compile_s": None, "wall_s": None,
+                "env_steps_per_s": None, **dict.fromkeys(results)}
+    row = {k: v for k, v in timed[len(timed) // 2].items() if k not in ("curve", "seed")}
+    row["env_steps_per_s_runs"] = [r["env_steps_per_s"] for r in timed]
+    row["repeats"] = len(timed)
+    row["seeds"] = [r["seed"] for r in runs if r.get("env_steps_per_s")]
+    for key in results:
+        values = [r.get(key) for r in runs if r.get("env_steps_per_s")]
+        row[f"{key}_per_seed"] = values
+        known = [v for v in values if v is not None]
+        row[key] = float(np.mean(known)) if known else None
+    return row
+
+
+def report_run(head: str, row: dict[str, Any]) -> None:
+    """Print one run's line: its speed, compile time and returns, or why it did not run."""
+    if not row.get("env_steps_per_s"):
+        print(f"{head} {row.get('status')} ({row.get('reason', '')[-300:]})")
+        return
+    print(f"{head} {row['env_steps_per_s']:,.0f} steps/s, compile {row['compile_s']:.1f}s, "
+          f"final return {row['final_return']}, last training return "
+          f"{row.get('final_train_return')}", flush=True)

@@ -28,6 +28,8 @@ the median of the others, which is its compile), ``wall_s`` (training only), tra
 first, pgjax's steps over training time), ``final_return`` (mean over seeds), per-seed
 lists, and the curves; ``ceiling`` rows time the bare environment step (random actions)
 through brax's API and through pgjax's adapter, the bound on either trainer's speed.
+``--quick`` (the test suite's smoke run) trains pgjax on inverted_pendulum with one seed
+(brax.training's row says ``skipped``: its compile would double the smoke run).
 """
 
 from __future__ import annotations
@@ -369,17 +371,24 @@ def main() -> None:
     for task in tasks:
         cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
         runs: dict[str, list[dict]] = {"pgjax": [], "brax": []}
+        # the smoke run trains pgjax only (brax.training's compile would double it)
+        systems = ((("brax", run_brax),) if not args.quick else ()) + (("pgjax", run_pgjax),)
         for seed in range(seeds):
-            for system, fn in (("brax", run_brax), ("pgjax", run_pgjax)):
+            for system, fn in systems:
                 r = fn(task, cfg, seed)
                 runs[system].append(r)
                 print(f"{task} seed {seed} {system}: {r['env_steps_per_s']:,.0f} steps/s, "
                       f"compile {r['compile_s']:.1f} s, train {r['wall_s']:.1f} s, return "
                       f"{r['final_return']:.1f}", flush=True)
         pg = summarise("pgjax " + pgjax.__version__, task, cfg, runs["pgjax"])
-        bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
-        pg["speed_ratio_vs_brax"] = pg["env_steps_per_s"] / bx["env_steps_per_s"]
-        pg["return_minus_brax"] = pg["final_return"] - bx["final_return"]
+        if runs["brax"]:
+            bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
+            pg["speed_ratio_vs_brax"] = pg["env_steps_per_s"] / bx["env_steps_per_s"]
+            pg["return_minus_brax"] = pg["final_return"] - bx["final_return"]
+        else:
+            bx = {"system": "brax.training " + _brax_version(), "task": f"brax/{task}",
+                  "config": cfg, "status": "skipped", "reason": "--quick trains pgjax only",
+                  "compile_s": None, "wall_s": None, "env_steps_per_s": None}
         rows += [pg, bx]
         if not args.quick:  # two more compilations: not in the smoke run
             rows += ceiling_rows(task, cfg, pgjax_settings(cfg)["num_steps"])
@@ -387,6 +396,9 @@ def main() -> None:
         write_rows(str(out), __file__, rows)
     plot(rows, out)
     for row in rows:
+        if row.get("status"):
+            print(f"{row['task']} {row['system']}: {row['status']} ({row['reason']})")
+            continue
         extra_text = (f", ratio {row['speed_ratio_vs_brax']:.2f}"
                       if "speed_ratio_vs_brax" in row else "")
         kind = "ceiling" if row["config"] == "ceiling" else "train"

@@ -37,7 +37,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import parse_args, write_rows  # noqa: E402
+from _common import PEERS, parse_args, run_peer, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax.algos import ActorCriticHParams  # noqa: E402
@@ -45,7 +45,6 @@ from pgjax.planner import run_keys  # noqa: E402
 from pgjax.trainer import BatchedTrainer, Progress, Trainer, drive  # noqa: E402
 from pgjax.writers import plot_curves  # noqa: E402
 
-PEERS = Path(__file__).parent / "peers"
 SHARED = {
     "num_envs": 4, "num_steps": 128, "total_steps": 500_000, "num_epochs": 4,
     "num_minibatches": 4, "learning_rate": 2.5e-4, "gamma": 0.99, "gae_lambda": 0.95,
@@ -252,16 +251,6 @@ def compare_rows(ref: str, commit: str, cfg: dict, current: list[dict], old: lis
         row["speed_ratio_per_repeat"] = per_repeat
     return [{**old_row, "task": task, "config": config},
             {**cur_row, "task": task, "config": {**config, "code": "working tree"}}]
-
-
-def run_peer(script: str, python: Path, cfg: dict) -> dict:
-    if not python.exists():
-        return {"status": "unavailable", "reason": f"{python} missing; run peers/setup.sh"}
-    proc = subprocess.run([str(python), str(PEERS / script), json.dumps(cfg)],
-                          capture_output=True, text=True, timeout=3600)
-    if proc.returncode != 0:
-        return {"status": "failed", "reason": proc.stderr[-2000:]}
-    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def raw_throughput(num_envs: int, num_steps: int) -> dict:
@@ -510,7 +499,7 @@ def interleaved_runs(cfg: dict, repeats: int, quick: bool, peers: dict, runs: di
             if quick:  # smoke runs check pgjax's rows only
                 row = {"status": "skipped", "reason": "--quick"}
             else:
-                row = run_peer(script, python, cfg)
+                row = run_peer(script, python, cfg, timeout=3600)
             runs[name].append(row)
             print(f"[{i + 1}/{repeats}] {name}: {row.get('status', 'ok')} "
                   f"{row.get('env_steps_per_s')}")
@@ -540,7 +529,7 @@ def main() -> None:
     task = "CartPole-v1 PPO"
     peers = {"sb3": ("sb3_cartpole.py", PEERS / ".venv-sb3" / "bin" / "python"),
              "rejax": ("rejax_cartpole.py", PEERS / ".venv-rejax" / "bin" / "python"),
-             "purejaxrl": ("purejaxrl_cartpole.py",
+             "purejaxrl": ("purejaxrl_ppo.py",
                            PEERS / ".venv-purejaxrl" / "bin" / "python")}
     runs: dict[str, list[dict]] = {"pgjax": [], "pgjax_one_chunk": [], "ref": [],
                                    **{name: [] for name in peers}}

@@ -29,9 +29,9 @@ training episodes that ended in the last iteration (``final_train_return``; Pure
 reports only that), averaged over the seeds. The PNG draws the training return against
 environment steps.
 
-``--quick`` (the test suite's smoke run) trains 2,048 steps once per system and runs the
-PureJaxRL peer on the position-only task only (its CartPole-v1 row says ``skipped``), so
-that the smoke run stays short while still going through the peer's shim and wrapper;
+``--quick`` (the test suite's smoke run) trains 2,048 steps once per system on the
+position-only task only (the CartPole-v1 rows say ``skipped``), so that the smoke run
+stays short while still going through the peer's shim and wrapper;
 ``--peer-python PATH`` names another interpreter for the peer (a path that does not exist
 gives the ``unavailable`` rows). The JSON and PNG go to ``benchmarks/results/`` unless
 ``--out DIR`` says otherwise. The full run::
@@ -41,8 +41,6 @@ gives the ``unavailable`` rows). The JSON and PNG go to ``benchmarks/results/`` 
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -50,12 +48,12 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import parse_args, write_rows  # noqa: E402
+from _common import PEERS, parse_args, report_run, summarise_runs, write_rows  # noqa: E402
+from _common import run_peer as run_common_peer  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax.writers import plot_curves  # noqa: E402
 
-PEERS = Path(__file__).parent / "peers"
 PEER_SCRIPT = "purejaxrl_rnn_cartpole.py"
 PEER_PYTHON = PEERS / ".venv-purejaxrl" / "bin" / "python"
 # the shared PPO configuration of benchmarks/cartpole_ppo.py, which is ppo_rnn.py's too
@@ -114,60 +112,32 @@ def run_pgjax(cfg: dict[str, Any], observe: str, network: dict[str, Any], seed: 
 def run_peer(cfg: dict[str, Any], observe: str, seed: int, python: Path) -> dict[str, Any]:
     """PureJaxRL's ``ppo_rnn.py`` on ``cfg`` in its own environment (``python``): its row,
     or ``status: unavailable`` / ``failed`` with the reason."""
-    if not python.exists():
-        return {"status": "unavailable", "reason": f"{python} missing; run peers/setup.sh"}
-    if not (PEERS / ".purejaxrl" / "ppo_rnn.py").exists():
-        return {"status": "unavailable",
-                "reason": "peers/.purejaxrl/ppo_rnn.py missing; run peers/setup.sh with "
-                          "PUREJAXRL_SRC set"}
-    arg = json.dumps({**cfg, "seed": seed, "observe": observe})
-    proc = subprocess.run([str(python), str(PEERS / PEER_SCRIPT), arg], capture_output=True,
-                          text=True, timeout=7200)
-    if proc.returncode != 0:
-        return {"status": "failed", "reason": proc.stderr[-2000:]}
-    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    row = run_common_peer(PEER_SCRIPT, python, {**cfg, "seed": seed, "observe": observe},
+                          needs=(PEERS / ".purejaxrl" / "ppo_rnn.py",))
+    if row.get("status"):
+        return row
     row["seed"] = seed
     row["final_train_return"] = row["final_return"]  # PureJaxRL has no separate evaluation
-    return row
-
-
-def summarise(runs: list[dict[str, Any]], system: str) -> dict[str, Any]:
-    """One row from the repeated runs of a system: the run with the median steps/s (its
-    compile and wall times), every run's steps/s, and the final returns averaged over the
-    runs (seeds) with each one kept. Runs that did not train (a peer unavailable, failed or
-    skipped) give the first one's status and reason."""
-    timed = sorted((r for r in runs if r.get("env_steps_per_s")),
-                   key=lambda r: r["env_steps_per_s"])
-    if not timed:
-        return {"system": system, **runs[0], "compile_s": None, "wall_s": None,
-                "env_steps_per_s": None, "final_return": None, "final_train_return": None}
-    row = {k: v for k, v in timed[len(timed) // 2].items() if k not in ("curve", "seed")}
-    row["env_steps_per_s_runs"] = [r["env_steps_per_s"] for r in timed]
-    row["repeats"] = len(timed)
-    row["seeds"] = [r["seed"] for r in runs if r.get("env_steps_per_s")]
-    for key in ("final_return", "final_train_return"):
-        values = [r.get(key) for r in runs if r.get("env_steps_per_s")]
-        row[f"{key}_per_seed"] = values
-        known = [v for v in values if v is not None]
-        row[key] = float(np.mean(known)) if known else None
     return row
 
 
 def interleaved_runs(cfg: dict[str, Any], repeats: int, quick: bool, python: Path
                      ) -> dict[tuple[str, str], list[dict[str, Any]]]:
     """Every run, keyed by ``(task, system)``, in interleaved pairs (see the module
-    docstring); ``quick`` runs the peer on the position-only task only."""
+    docstring); ``quick`` runs the position-only task only."""
     runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    skipped = {"status": "skipped", "reason": "--quick runs the position-only task only"}
     for i in range(repeats):
         seed = cfg["seed"] + i
         for observe in TASKS:
             def pg(observe: str = observe, seed: int = seed) -> dict[str, Any]:
+                if quick and observe == "full":
+                    return dict(skipped)
                 return run_pgjax(cfg, observe, RECURRENT, seed)
 
             def peer(observe: str = observe, seed: int = seed) -> dict[str, Any]:
                 if quick and observe == "full":
-                    return {"status": "skipped",
-                            "reason": "--quick runs the peer on the position-only task only"}
+                    return dict(skipped)
                 return run_peer(cfg, observe, seed, python)
 
             order = [("pgjax", pg), ("purejaxrl", peer)]
@@ -184,13 +154,7 @@ def interleaved_runs(cfg: dict[str, Any], repeats: int, quick: bool, python: Pat
 
 def report(i: int, repeats: int, observe: str, name: str, row: dict[str, Any]) -> None:
     """Print one run's line."""
-    head = f"[{i + 1}/{repeats}] {observe} {name}:"
-    if not row.get("env_steps_per_s"):
-        print(f"{head} {row.get('status')} ({row.get('reason', '')[-300:]})")
-        return
-    print(f"{head} {row['env_steps_per_s']:,.0f} steps/s, compile {row['compile_s']:.1f}s, "
-          f"final return {row['final_return']}, last training return "
-          f"{row.get('final_train_return')}")
+    report_run(f"[{i + 1}/{repeats}] {observe} {name}:", row)
 
 
 def rows_of(cfg: dict[str, Any], runs: dict[tuple[str, str], list[dict[str, Any]]]
@@ -201,8 +165,8 @@ def rows_of(cfg: dict[str, Any], runs: dict[tuple[str, str], list[dict[str, Any]
     rows = []
     for observe, task in TASKS.items():
         config = {**cfg, "observe": observe}
-        pg = summarise(runs[(observe, "pgjax")], f"pgjax {pgjax.__version__} (gru)")
-        peer = summarise(runs[(observe, "purejaxrl")], "PureJaxRL ppo_rnn.py")
+        pg = summarise_runs(runs[(observe, "pgjax")], f"pgjax {pgjax.__version__} (gru)")
+        peer = summarise_runs(runs[(observe, "purejaxrl")], "PureJaxRL ppo_rnn.py")
         ratio = per_pair = None
         if pg["env_steps_per_s"] and peer["env_steps_per_s"]:
             ratio = pg["env_steps_per_s"] / peer["env_steps_per_s"]
@@ -219,7 +183,8 @@ def rows_of(cfg: dict[str, Any], runs: dict[tuple[str, str], list[dict[str, Any]
         rows += [{**pg, "task": task, "config": config},
                  {**peer, "task": task, "config": config}]
         if observe == "positions":
-            ml = summarise(runs[(observe, "memoryless")], f"pgjax {pgjax.__version__} (mlp)")
+            ml = summarise_runs(runs[(observe, "memoryless")],
+                                f"pgjax {pgjax.__version__} (mlp)")
             ml["network"] = {**MEMORYLESS, "hidden_sizes": list(MEMORYLESS["hidden_sizes"])}
             ml["final_return_kind"] = pg["final_return_kind"]
             rows.append({**ml, "task": task.replace("recurrent", "memoryless"),

@@ -21,15 +21,15 @@ def episode_curve(info: dict[str, Any]) -> np.ndarray:
 
 
 def purejaxrl_config(cfg: dict[str, Any]) -> dict[str, Any]:
-    """PureJaxRL's upper-case config of the benchmark's shared settings, CartPole-v1,
-    annealed learning rate, ``DEBUG`` off (its per-step host callback would time the
-    printing)."""
+    """PureJaxRL's upper-case config of the benchmark's shared settings, on gymnax's
+    ``cfg["env_name"]`` (default CartPole-v1), annealed learning rate, ``DEBUG`` off (its
+    per-step host callback would time the printing)."""
     return {
         "LR": cfg["learning_rate"], "NUM_ENVS": cfg["num_envs"], "NUM_STEPS": cfg["num_steps"],
         "TOTAL_TIMESTEPS": cfg["total_steps"], "UPDATE_EPOCHS": cfg["num_epochs"],
         "NUM_MINIBATCHES": cfg["num_minibatches"], "GAMMA": cfg["gamma"],
         "GAE_LAMBDA": cfg["gae_lambda"], "CLIP_EPS": cfg["clip_eps"],
         "ENT_COEF": cfg["entropy_coef"], "VF_COEF": cfg["value_coef"],
-        "MAX_GRAD_NORM": cfg["max_grad_norm"], "ENV_NAME": "CartPole-v1",
+        "MAX_GRAD_NORM": cfg["max_grad_norm"], "ENV_NAME": cfg.get("env_name", "CartPole-v1"),
         "ANNEAL_LR": True, "DEBUG": False,
     }

@@ -1,4 +1,5 @@
-"""PureJaxRL's ``ppo.py`` on gymnax's CartPole-v1, on its own configuration.
+"""PureJaxRL's ``ppo.py`` on gymnax's CartPole-v1 (or the ``env_name`` the JSON argument
+names, with ``activation``: ``benchmarks/minatar_ppo.py``), on its own configuration.
 
 Run by ``benchmarks/cartpole_ppo.py`` in its own environment (``.venv-purejaxrl``, made by
 ``benchmarks/peers/setup.sh``, which also puts PureJaxRL's ``ppo.py`` and ``wrappers.py``
@@ -31,7 +32,7 @@ def main() -> None:
     import numpy as np
     from ppo import make_train
 
-    config = {**purejaxrl_config(cfg), "ACTIVATION": "tanh"}
+    config = {**purejaxrl_config(cfg), "ACTIVATION": cfg.get("activation", "tanh")}
     key = jax.random.PRNGKey(cfg["seed"])
     t0 = time.perf_counter()
     compiled = jax.jit(make_train(dict(config))).lower(key).compile()

@@ -132,7 +132,7 @@ def main() -> None:
     t0 = time.perf_counter()
     compiled = jax.jit(ppo_rnn.make_train(dict(config))).lower(key).compile()
     compile_s = time.perf_counter() - t0
-    # One timed call of the compiled run: a warm-up call (as purejaxrl_cartpole.py makes)
+    # One timed call of the compiled run: a warm-up call (as purejaxrl_ppo.py makes)
     # would cost minutes here, and allocating the buffers is milliseconds of them.
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(key))
