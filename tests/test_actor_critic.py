@@ -81,8 +81,12 @@ def _probe_run(algo: str, probe: int):
     return values, probs, float(hparams.gamma)
 
 
-@pytest.mark.parametrize("algo", sorted(_ALGOS))
-@pytest.mark.parametrize("probe", [1, 2, 3, 4, 5])
+# every probe for PPO; A2C and the online actor-critic check the value alone (probes 1 to
+# 3, which share PPO's value fitting) in the slow set, and acting on it (4, 5) by default
+@pytest.mark.parametrize(("algo", "probe"), [
+    (algo, probe) if algo == "ppo" or probe > 3
+    else pytest.param(algo, probe, marks=pytest.mark.slow)
+    for algo in sorted(_ALGOS) for probe in (1, 2, 3, 4, 5)])
 def test_probe_environments(algo: str, probe: int) -> None:
     values, probs, gamma = _probe_run(algo, probe)
     if probe == 1:

@@ -30,10 +30,11 @@ NUM_STEPS = 50
 
 @pytest.mark.parametrize(
     ("name", "backend"),
-    # every backend on the cheapest environment; more bodies (80 to 95 s each here) and
-    # MuJoCo's MJX on the CPU in the slow set
-    [("inverted_pendulum", "generalized"), ("inverted_pendulum", "spring"),
-     ("inverted_pendulum", "positional"),
+    # the default backend on the cheapest environment; the other backends (45 to 60 s
+    # each here), more bodies (80 to 95 s each) and MuJoCo's MJX on the CPU in the slow set
+    [("inverted_pendulum", "generalized"),
+     pytest.param("inverted_pendulum", "spring", marks=pytest.mark.slow),
+     pytest.param("inverted_pendulum", "positional", marks=pytest.mark.slow),
      pytest.param("reacher", "spring", marks=pytest.mark.slow),
      pytest.param("inverted_double_pendulum", "positional", marks=pytest.mark.slow),
      pytest.param("inverted_pendulum", "mjx", marks=pytest.mark.slow)],

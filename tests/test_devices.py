@@ -33,6 +33,12 @@ def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return _check(tmp_path_factory.mktemp("devices"))
 
 
+@pytest.fixture(scope="module")
+def more(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The slow set's further layouts (devices_check.more_checks)."""
+    return _check(tmp_path_factory.mktemp("devices_more"), "--more")
+
+
 def test_four_devices_are_forced(results: dict[str, Any]) -> None:
     assert results["devices"] == 4
 
@@ -43,22 +49,28 @@ def test_runs_axis_over_4_devices_is_bitwise_the_unsharded_8_runs(results: dict[
     assert results["runs_state_equal"] and results["runs_eval_equal"]
     assert results["runs_metrics_differ"] == []
     # 16 envs x 128 steps, where a vmap over all of a device's runs differed by 1.5e-8:
-    # a sweep of 2 learning rates x 4 seeds on 2 and on 4 devices is bitwise the 8 runs on
-    # one (by default), and so are the 8 runs one at a time
-    assert results["wide_equal"] == [True, True]
-    assert results["wide_alone_equal"]
+    # the sweep of 2 learning rates x 4 seeds above
+
+
+@pytest.mark.slow  # six more compiled runs; the default set checks 4 devices against one
+def test_more_layouts_are_bitwise_the_runs_on_one_device(more: dict[str, Any]) -> None:
+    assert more["devices"] == 4
+    # the sweep on 2 devices is bitwise the 8 runs on one, and so are the runs one at a
+    # time on 1 and 4 devices
+    assert more["wide2_equal"] and more["wide_alone_equal"]
+    # run_batch=4 on one device is the same program as 4 runs on each of 2 devices
+    assert more["quads_equal"]
+    assert more["quads_recorded"] == [4, 4]
+    # resumed in other groups: refused unless asked, then equal up to float32 rounding
+    assert "a resumed run can be given another run_batch" in more["err_regroup"]
+    assert more["regroup_param_gap"] < 1e-4
+    assert more["regroup_recorded"] == 2  # the folder records the groups it continued in
 
 
 def test_each_run_of_a_sweep_is_bitwise_the_run_alone(results: dict[str, Any]) -> None:
-    assert results["alone_equal"]  # run_batch=1
+    assert results["alone_equal"]  # run_batch=1 on 4 devices
     # the default on a machine of 4 devices: 8 runs in groups of 2, recorded in the config
     assert results["run_batch_recorded"] == 2
-
-
-def test_runs_side_by_side_match_across_device_counts(results: dict[str, Any]) -> None:
-    # run_batch=4 on one device is the same program as 4 runs on each of 2 devices
-    assert results["quads_equal"]
-    assert results["quads_recorded"] == [4, 4]
 
 
 def test_a_runs_by_envs_mesh_agrees_with_one_device(results: dict[str, Any]) -> None:
@@ -85,10 +97,6 @@ def test_a_sharded_checkpoint_resumes_on_one_device_as_on_four(results: dict[str
                                                                ) -> None:
     assert results["resume_cut4_equal"]
     assert results["resume_cut1_equal"]
-    # resumed in other groups: refused unless asked, then equal up to float32 rounding
-    assert "a resumed run can be given another run_batch" in results["err_regroup"]
-    assert results["regroup_param_gap"] < 1e-4
-    assert results["regroup_recorded"] == 2  # the folder records the groups it continued in
 
 
 def test_bad_device_requests_are_refused_before_compiling(results: dict[str, Any]) -> None:

@@ -70,9 +70,9 @@ def _made(name: str, **options: Any) -> tuple[pgjax.Environment, Any]:
 
 
 # The adapter is the same code for every brax environment: the default set checks the
-# cheapest one and ant; the others (20 to 55 s each here, compiling brax) are in the slow set.
+# cheapest one; the others (20 to 55 s each here, compiling brax) are in the slow set.
 # tests/test_brax.py::test_size_table_matches_brax makes and traces every one of them.
-_GYM_BRAX_DEFAULT = ("brax/inverted_pendulum", "brax/ant", "brax/swimmer")
+_GYM_BRAX_DEFAULT = ("brax/inverted_pendulum", "brax/swimmer")
 
 
 # gymnax's environments are checked by tests/test_gymnax.py; two of them here, through

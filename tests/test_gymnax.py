@@ -18,8 +18,12 @@ from pgjax.testing import check_env
 
 gymnax = pytest.importorskip("gymnax")
 
-# check_env compiles each of these for tens of seconds (the larger MinAtar games)
-SLOW = {"Asterix-MinAtar", "Freeway-MinAtar", "Seaquest-MinAtar", "SpaceInvaders-MinAtar"}
+# check_env compiles each of these for tens of seconds (the larger MinAtar games) or 5 to 10
+# s (misc's mazes, robots and Pong, bsuite's umbrella chain); every family keeps some in
+# the default set
+SLOW = {"Asterix-MinAtar", "Freeway-MinAtar", "Seaquest-MinAtar", "SpaceInvaders-MinAtar",
+        "Swimmer-misc", "PointRobot-misc", "Reacher-misc", "MetaMaze-misc", "FourRooms-misc",
+        "Pong-misc", "UmbrellaChain-bsuite"}
 
 
 def _case(name: str) -> object:

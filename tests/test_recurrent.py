@@ -151,6 +151,7 @@ def test_tmaze_recurrent_solves_where_memoryless_cannot() -> None:
     assert np.all(recurrent.evaluate(20, seed=3) == 4.0)
 
 
+@pytest.mark.slow  # the bound is exact (test_tmaze_recurrent_solves_where_memoryless_cannot)
 def test_tmaze_memoryless_stays_at_its_bound() -> None:
     """Memoryless PPO on the same budget: its greedy return cannot beat 1.95 in
     expectation; over 200 evaluation episodes (each 4 or -0.1 at the junction, std about
