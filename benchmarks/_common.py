@@ -113,3 +113,63 @@ def report_run(head: str, row: dict[str, Any]) -> None:
     print(f"{head} {row['env_steps_per_s']:,.0f} steps/s, compile {row['compile_s']:.1f}s, "
           f"final return {row['final_return']}, last training return "
           f"{row.get('final_train_return')}", flush=True)
+
+
+def time_compiled(fn: Callable[..., Any], *args: Any, repeats: int = 5
+                  ) -> tuple[float, float]:
+    """Compile ``jax.jit(fn)`` for ``args``, call it once to warm up (the timed calls reuse
+    buffers), then time ``repeats`` calls.
+
+    Returns:
+        ``(compile_s, median wall seconds of a call)``.
+    """
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    walls = []
+    for _ in range(repeats):
+        t1 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        walls.append(time.perf_counter() - t1)
+    return compile_s, float(np.median(walls))
+
+
+def part_ceilings(trainer: Any, hparams: Any, seed: int, iterations: int
+                  ) -> dict[str, tuple[float, float]]:
+    """A stream learner's iteration in its two parts, each timed alone over
+    ``iterations`` iterations in a scan (``time_compiled``): ``"rollout only"`` (policy and
+    environment, no update) and ``"update only"`` (the learner's update on one fixed
+    batch, with its GAE, epochs and minibatches).
+
+    Returns:
+        ``{part: (compile_s, wall_s)}``.
+    """
+    from pgjax.rollout import rollout_stream, training_env
+
+    carry = jax.jit(trainer.init)(jax.random.key(seed), hparams)
+    state = carry.learner_state
+    wrapped = training_env(trainer.env)  # what the trainer rolls out
+    params = trainer.env_params
+
+    def act(k: Any, o: Any) -> Any:
+        return trainer.learner.act(k, state, o)
+
+    def rollouts(c: Any) -> Any:
+        def body(rc: Any, k: Any) -> Any:
+            rc, b = rollout_stream(k, wrapped, params, act, rc, trainer.num_steps)
+            return rc, b.obs.sum() + b.log_prob.sum()
+        return jax.lax.scan(body, c.rollout, jax.random.split(c.key, iterations))[1].sum()
+
+    _, batch = jax.jit(lambda c: rollout_stream(c.key, wrapped, params, act, c.rollout,
+                                                trainer.num_steps))(carry)
+
+    def updates(c: Any, b: Any) -> Any:
+        def body(s: Any, k: Any) -> Any:
+            s, m = trainer.learner.update(s, b, k, hparams)
+            return s, m["value_loss"]
+        return jax.lax.scan(body, c.learner_state,
+                            jax.random.split(c.key, iterations))[1].sum()
+
+    return {"rollout only": time_compiled(rollouts, carry),
+            "update only": time_compiled(updates, carry, batch)}

@@ -37,7 +37,14 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import PEERS, parse_args, run_peer, write_rows  # noqa: E402
+from _common import (  # noqa: E402
+    PEERS,
+    parse_args,
+    part_ceilings,
+    run_peer,
+    time_compiled,
+    write_rows,
+)
 
 import pgjax  # noqa: E402
 from pgjax.algos import ActorCriticHParams  # noqa: E402
@@ -283,20 +290,6 @@ def raw_throughput(num_envs: int, num_steps: int) -> dict:
             "env_steps_per_s": num_envs * num_steps / wall}
 
 
-def _time_iterations(fn, *args, repeats: int = 5) -> tuple[float, float]:
-    """Compile ``fn`` (``CEILING_ITERS`` iterations in a scan); the median of timed calls."""
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))  # warm: the timed calls reuse buffers
-    walls = []
-    for _ in range(repeats):
-        t1 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        walls.append(time.perf_counter() - t1)
-    return compile_s, float(np.median(walls))
-
-
 CEILING_ITERS = 200
 
 
@@ -313,31 +306,10 @@ def ceilings(cfg: dict) -> list[dict]:
       this configuration does at least this work per iteration.
     """
     trainer, hp = pgjax_trainer(cfg)
-    carry = jax.jit(trainer.init)(jax.random.key(cfg["seed"]), hp)
-    state = carry.learner_state
-    wrapped = pgjax.rollout.training_env(trainer.env)  # what the trainer rolls out
-    params = trainer.env_params
+    timed = part_ceilings(trainer, hp, cfg["seed"], CEILING_ITERS)
+    state = jax.jit(trainer.init)(jax.random.key(cfg["seed"]), hp).learner_state
     steps = trainer.steps_per_iteration
     n = CEILING_ITERS
-
-    def act(k, o):
-        return trainer.learner.act(k, state, o)
-
-    def rollouts(c):
-        def body(rc, k):
-            rc, b = pgjax.rollout.rollout_stream(k, wrapped, params, act, rc,
-                                                 trainer.num_steps)
-            return rc, b.obs.sum() + b.log_prob.sum()
-        return jax.lax.scan(body, c.rollout, jax.random.split(c.key, n))[1].sum()
-
-    _, batch = jax.jit(lambda c: pgjax.rollout.rollout_stream(
-        c.key, wrapped, params, act, c.rollout, trainer.num_steps))(carry)
-
-    def updates(c, b):
-        def body(s, k):
-            s, m = trainer.learner.update(s, b, k, hp)
-            return s, m["value_loss"]
-        return jax.lax.scan(body, c.learner_state, jax.random.split(c.key, n))[1].sum()
 
     spec = trainer.env.spec
     pi = pgjax.nets.make_policy(spec.observation_space, spec.action_space, "mlp", (64, 64),
@@ -365,11 +337,8 @@ def ceilings(cfg: dict) -> list[dict]:
         return jax.lax.scan(body, (p, opt.init(p)), xs)[0]
 
     rows = []
-    parts = [("rollout only", rollouts, (carry,)),
-             ("update only", updates, (carry, batch)),
-             ("bare update arithmetic", bare, (flat, obs))]
-    for name, fn, args in parts:
-        compile_s, wall = _time_iterations(fn, *args)
+    timed["bare update arithmetic"] = time_compiled(bare, flat, obs)
+    for name, (compile_s, wall) in timed.items():
         rows.append({"system": "pgjax " + pgjax.__version__,
                      "task": f"CartPole-v1 PPO ceiling: {name}",
                      "config": {**cfg, "iterations": n},

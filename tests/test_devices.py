@@ -15,6 +15,9 @@ from typing import Any
 
 import pytest
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("devices")
+
 CHECK = Path(__file__).with_name("devices_check.py")
 
 

@@ -14,6 +14,9 @@ import pytest
 
 from pgjax.distributed import check_request
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("distributed")
+
 FLAGS = ["--algo", "ppo", "--seeds", "4", "--steps", str(4 * 4 * 32), "--quiet",
          "--devices", "2", "--set", "num_envs=4", "num_steps=32", "eval_episodes=2"]
 

@@ -47,6 +47,9 @@ from pgjax.runs import (
 from pgjax.spec import RunSpec
 from pgjax.trainer import NonFiniteError
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("faults")
+
 PPO = dict(num_envs=4, num_steps=32, total_steps=4 * 4 * 32, num_minibatches=2, num_epochs=2,
            eval_episodes=3)
 

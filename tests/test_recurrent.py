@@ -23,6 +23,9 @@ from pgjax.nets import make_recurrent_actor_critic
 from pgjax.ops import reset_memory
 from pgjax.rollout import reset_batch, rollout_stream, training_env
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("recurrent")
+
 SMALL = {"policy": "gru", "memory_size": 8, "hidden_sizes": (8,)}
 
 
@@ -242,10 +245,11 @@ def test_recurrent_reinforce_replays_each_episode_from_its_start() -> None:
 
 def test_tmaze_recurrent_reinforce_solves_where_memoryless_cannot() -> None:
     """REINFORCE with a learned baseline and a GRU: the optimum 4 on the T-maze of length 3
-    (a memoryless policy's best is 1.95, ``exact.best_memoryless``)."""
+    (a memoryless policy's best is 1.95, ``exact.best_memoryless``); seeds 0, 1 and 2 all
+    reach it in this budget here (200k steps left seed 2 at 1.92)."""
     result = pgjax.train("TMaze-v0", "reinforce_baseline", seed=0, policy="gru",
                          memory_size=16, hidden_sizes=(16,), env_options={"length": 3},
-                         num_envs=16, total_steps=200_000, learning_rate=1e-2,
+                         num_envs=16, total_steps=300_000, learning_rate=1e-2,
                          eval_episodes=50)
     assert np.all(result.eval_returns == 4.0)
 

@@ -30,6 +30,9 @@ from pgjax.runs import (
 )
 from pgjax.trainer import NonFiniteError
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("runs")
+
 # Four iterations in four chunks: small enough to compile in seconds.
 RUNS = {
     "ppo": dict(num_envs=4, num_steps=32, total_steps=4 * 4 * 32, num_minibatches=2,

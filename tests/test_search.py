@@ -30,6 +30,9 @@ from pgjax.search.learner import (
     worst_for_nan,
 )
 
+# its module-scoped fixtures are made once: every test here on one xdist worker
+pytestmark = pytest.mark.xdist_group("search")
+
 # -- random search ------------------------------------------------------------------------
 
 

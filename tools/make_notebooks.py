@@ -138,6 +138,7 @@ def main() -> None:
     nbformat.write(build(CELLS_02), out / "02_cartpole_ppo.ipynb")
     nbformat.write(build(CELLS_03), out / "03_continuous_control.ipynb")
     nbformat.write(build(CELLS_04), out / "04_policy_search.ipynb")
+    nbformat.write(build(CELLS_05), out / "05_memory_and_pixels.ipynb")
 
 
 
@@ -304,6 +305,88 @@ sp = np.asarray(spsa_gradient(delta, jax.vmap(J)(theta + c * delta), jax.vmap(J)
 print(f"SPSA on the exact J, {q} perturbations: {sp.mean(0).round(3)} +- "
       f"{(sp.std(0, ddof=1) / np.sqrt(q)).round(3)}: unbiased, but each estimate carries the "
       "other coordinate's slope")'''),
+]
+
+
+CELLS_05 = [
+    ("md", "# Policies with memory and eyes\n\nTwo tasks that no memoryless policy can "
+     "solve, with the exact best a memoryless policy can do and the exact best with memory "
+     "(both computed from the task's model by `pgjax.exact`), a recurrent policy "
+     "(`policy=\"gru\"`) beside a memoryless one; then a MinAtar game (gymnax's "
+     "Breakout) learned from its 10x10 frames with a convolutional torso (`torso=\"cnn\"`), "
+     "and a GIF of the trained policy."),
+    ("code", SETUP + '''
+
+def compare(env, runs, bounds, title, env_options=None):
+    """Training return of each run (mean over seeds, a band of one std) and the bounds."""
+    for label, r in runs.items():
+        curve = r.metrics["episode_return"]                     # [seeds, iterations]
+        steps = r.metrics["env_steps"].mean(0)
+        mean, std = np.nanmean(curve, 0), np.nanstd(curve, 0)
+        plt.plot(steps, mean, label=label); plt.fill_between(steps, mean - std, mean + std, alpha=0.2)
+    for (value, label), style in zip(bounds, ("--", ":")):
+        plt.axhline(value, color="k", ls=style, lw=1, label=label)
+    plt.xlabel("environment steps"); plt.ylabel("training episode return"); plt.title(title)
+    plt.legend(); plt.show()
+    for label, r in runs.items():
+        print(f"{label}: greedy return per seed {r.eval_returns.mean(1).round(2)}")'''),
+    ("md", "## 1. The T-maze (Bakker 2002)\n\nA corridor of 5 steps to a junction; the goal "
+     "(north or south) is shown only at the first step. Turning the right way pays +4, the "
+     "wrong way -0.1. At the junction a memoryless policy sees the same thing whatever the "
+     "cue was, so its best is a coin flip: (4 - 0.1) / 2 = 1.95. A GRU remembers the cue."),
+    ("code", '''tmaze, tmaze_params = pgjax.make("TMaze-v0", length=5)
+model = tmaze.unwrapped.model(tmaze_params)
+memoryless = exact.best_memoryless(model).value
+with_memory = exact.best_with_memory(model, 100)
+print(f"best memoryless return {memoryless:.3f}, best with memory {with_memory:.3f}")
+settings = dict(env_options={"length": 5}, num_seeds=2, num_envs=16, num_steps=32,
+                total_steps=scaled(60_000, 4096), learning_rate=3e-3, eval_episodes=50)
+runs = {"PPO, MLP (no memory)": pgjax.train("TMaze-v0", "ppo", **settings),
+        "PPO, GRU": pgjax.train("TMaze-v0", "ppo", policy="gru", memory_size=16,
+                                hidden_sizes=(16,), **settings)}
+compare(tmaze, runs, [(memoryless, "best memoryless 1.95"), (with_memory, "best with memory 4")],
+        "T-maze, corridor of 5")'''),
+    ("md", "## 2. The aliased gridworld\n\nThe two grey cells look the same. Without memory "
+     "the best policy moves at random there (3.8 steps to the gold on average); with memory "
+     "a policy can tell them apart once it has moved (2.6 steps: only a start in a grey cell "
+     "is a gamble). Reward -1 per step, so the returns are minus the steps."),
+    ("code", '''grid, grid_params = pgjax.make("AliasedGridworld-v0")
+model = grid.unwrapped.model(grid_params)
+memoryless = exact.best_memoryless(model).value
+with_memory = exact.best_with_memory(model, 100)
+print(f"best memoryless return {memoryless:.3f}, best with memory {with_memory:.3f}")
+settings = dict(num_seeds=2, num_envs=16, num_steps=32, total_steps=scaled(100_000, 4096),
+                learning_rate=3e-3, eval_episodes=100, gamma=1.0)
+runs = {"PPO, MLP (no memory)": pgjax.train("AliasedGridworld-v0", "ppo", **settings),
+        "PPO, GRU": pgjax.train("AliasedGridworld-v0", "ppo", policy="gru", memory_size=16,
+                                hidden_sizes=(16,), **settings)}
+compare(grid, runs, [(memoryless, "best memoryless -3.8"), (with_memory, "best with memory -2.6")],
+        "Aliased gridworld")'''),
+    ("md", "## 3. MinAtar Breakout from pixels\n\ngymnax's environments load as "
+     "`gymnax/<name>` (the `pgjax-rl[gymnax]` extra; the next cell installs gymnax if it is "
+     "missing). MinAtar's frames are 10x10 with one channel per kind of object; "
+     "`torso=\"cnn\"` is Young & Tian's baseline network (one 3x3 convolution of 16 "
+     "channels, then a dense layer of 128), here shared by the policy and the value."),
+    ("code", '''import importlib.util, subprocess, sys
+if importlib.util.find_spec("gymnax") is None:        # pgjax-rl[gymnax]: what this section needs
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "gymnax>=1.0.1,<1.1", "six>=1.16"],
+                   check=True)
+    importlib.invalidate_caches()
+steps = scaled(1_000_000) if BUDGET >= 0.5 else 8192   # the test suite's budget: one iteration
+breakout = pgjax.train("gymnax/Breakout-MinAtar", "ppo", torso="cnn", hidden_sizes=(128,),
+                       activation="relu", shared_network=True, num_envs=64, num_steps=128,
+                       num_minibatches=8, learning_rate=5e-4, total_steps=steps,
+                       eval_episodes=16, callback=pgjax.callbacks.ProgressBar())
+plt.plot(breakout.metrics["env_steps"], breakout.metrics["episode_return"])
+plt.xlabel("environment steps"); plt.ylabel("training episode return")
+plt.title("PPO with a CNN on gymnax/Breakout-MinAtar"); plt.show()
+print("greedy return", float(breakout.eval_returns.mean()), "| steps/s",
+      round(breakout.timing["env_steps_per_s"]))'''),
+    ("code", '''from IPython.display import Image, display
+shown = pgjax.render_episode("gymnax/Breakout-MinAtar", policy=breakout, path="breakout.gif",
+                             max_steps=scaled(300, 20), width=240, height=240, overwrite=True)
+print(shown.num_frames, "frames, return", shown.episode_return)
+display(Image(filename=str(shown.path)))'''),
 ]
 
 
