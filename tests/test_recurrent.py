@@ -368,3 +368,42 @@ def test_recurrent_run_stopped_and_resumed_equals_the_whole_run(tmp_path) -> Non
     assert (tmp_path / "cut" / "metrics.jsonl").read_bytes() == (
         tmp_path / "whole" / "metrics.jsonl").read_bytes()
     assert np.array_equal(whole.eval_returns, resumed.eval_returns)
+
+
+@pytest.mark.parametrize(("name", "keep"), [("CartPole-v1", [0, 2]), ("Pendulum-v1", [0, 1])])
+def test_positions_only_hides_the_velocities(name: str, keep: list) -> None:
+    """``observe="positions"`` steps the same states and shows their position entries only
+    (CartPole's ``[x, theta]``, Pendulum's ``[cos theta, sin theta]``); another value is
+    refused, naming it."""
+    full, params = pgjax.make(name)
+    part, _ = pgjax.make(name, observe="positions")
+    assert part.observation_space.shape == (2,)
+    k = jax.random.key(0)
+    s_full, ts_full = full.reset(k, params)
+    s_part, ts_part = part.reset(k, params)
+    for t in range(20):
+        np.testing.assert_array_equal(np.asarray(ts_part.obs), np.asarray(ts_full.obs)[keep])
+        action = full.action_space.sample(jax.random.fold_in(k, t))
+        s_full, ts_full = full.step(jax.random.key(t), s_full, action, params)
+        s_part, ts_part = part.step(jax.random.key(t), s_part, action, params)
+    with pytest.raises(ValueError, match="observe='velocities' is not allowed; allowed: "
+                       "'full', 'positions'"):
+        pgjax.make(name, observe="velocities")
+
+
+def test_render_carries_the_memory(saved_run: tuple, tmp_path) -> None:
+    """``render_episode`` of a recurrent run carries the memory through the episode: the
+    run and its saved policy draw the same episode, a policy that forgets at every step
+    another."""
+    result, out = saved_run
+    options = {"observe": "positions"}
+    common = dict(max_steps=60, width=64, height=48, env_options=options)
+    shown = pgjax.render_episode("CartPole-v1", policy=result, path=tmp_path / "a.gif",
+                                 **common)
+    loaded = pgjax.render_episode("CartPole-v1", policy=pgjax.load_policy(out),
+                                  path=tmp_path / "b.gif", **common)
+    forgetful = pgjax.render_episode("CartPole-v1", policy=lambda obs: result.policy(obs)[0],
+                                     path=tmp_path / "c.gif", **common)
+    assert shown.num_frames > 5 and shown.episode_return == loaded.episode_return
+    assert shown.path.read_bytes() == loaded.path.read_bytes()
+    assert forgetful.path.read_bytes() != shown.path.read_bytes()
