@@ -173,3 +173,51 @@ def part_ceilings(trainer: Any, hparams: Any, seed: int, iterations: int
 
     return {"rollout only": time_compiled(rollouts, carry),
             "update only": time_compiled(updates, carry, batch)}
+
+
+def train_row(result: Any, system: str, seed: int) -> dict[str, Any]:
+    """A ``pgjax.train`` run's row: its timing, the greedy evaluation (``final_return``),
+    the mean return of the training episodes of the last iteration that ended some
+    (``final_train_return``) and ``curve`` (``[env steps, training return or None]`` per
+    iteration)."""
+    returns = np.asarray(result.metrics["episode_return"], np.float64)
+    steps = np.asarray(result.metrics["env_steps"], np.float64)
+    ended = np.asarray(result.metrics["num_episodes"]) > 0
+    train = returns[ended]
+    return {"system": system,
+            "compile_s": result.timing["compile_s"], "wall_s": result.timing["run_s"],
+            "env_steps_per_s": result.timing["env_steps_per_s"],
+            "env_steps": result.timing["env_steps"], "seed": seed,
+            "final_return": float(np.mean(result.eval_returns)),
+            "final_train_return": float(train[-1]) if train.size else None,
+            "curve": [[int(s), float(r) if e else None]
+                      for s, r, e in zip(steps, returns, ended, strict=True)]}
+
+
+def set_speed_ratios(ours: dict[str, Any], peer: dict[str, Any],
+                     our_runs: list[dict[str, Any]], peer_runs: list[dict[str, Any]],
+                     key: str = "speed_ratio_pgjax_to_purejaxrl") -> None:
+    """Put on both summarised rows the ratio ours / peer of the median steps/s (``key``)
+    and of each interleaved pair (``speed_ratio_per_pair``); ``None`` where either did
+    not train."""
+    ratio = per_pair = None
+    if ours["env_steps_per_s"] and peer["env_steps_per_s"]:
+        ratio = ours["env_steps_per_s"] / peer["env_steps_per_s"]
+        per_pair = [a["env_steps_per_s"] / b["env_steps_per_s"]
+                    for a, b in zip(our_runs, peer_runs, strict=True)
+                    if b.get("env_steps_per_s")]
+    for row in (ours, peer):
+        row[key] = ratio
+        row["speed_ratio_per_pair"] = per_pair
+
+
+def seeds_curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(env steps[N], return[seeds, N])`` of the runs' ``curve`` rows (``None`` as NaN,
+    cut to the shortest), for ``plot_curves``; ``None`` if no run has a curve."""
+    pts = [r["curve"] for r in runs if r.get("curve")]
+    if not pts:
+        return None
+    n = min(len(p) for p in pts)
+    x = np.asarray([p[0] for p in pts[0][:n]], np.float64)
+    y = np.asarray([[np.nan if v is None else v for _, v in p[:n]] for p in pts], np.float64)
+    return x, y

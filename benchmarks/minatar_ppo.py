@@ -42,7 +42,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import (  # noqa: E402
@@ -51,8 +50,11 @@ from _common import (  # noqa: E402
     part_ceilings,
     report_run,
     run_peer,
+    seeds_curve,
+    set_speed_ratios,
     summarise_runs,
     time_compiled,
+    train_row,
     write_rows,
 )
 
@@ -78,18 +80,7 @@ def run_pgjax(cfg: dict[str, Any], game: str, network: str, seed: int) -> dict[s
     """One pgjax PPO run on ``gymnax/<game>`` with ``NETWORKS[network]``, as one compiled
     chunk: its row with the training curve (``[env steps, return]`` per iteration)."""
     result = pgjax.train(f"gymnax/{game}", "ppo", seed=seed, **cfg, **NETWORKS[network])
-    returns = np.asarray(result.metrics["episode_return"], np.float64)
-    steps = np.asarray(result.metrics["env_steps"], np.float64)
-    ended = np.asarray(result.metrics["num_episodes"]) > 0
-    train = returns[ended]
-    return {"system": f"pgjax {pgjax.__version__} ({network})",
-            "compile_s": result.timing["compile_s"], "wall_s": result.timing["run_s"],
-            "env_steps_per_s": result.timing["env_steps_per_s"],
-            "env_steps": result.timing["env_steps"], "seed": seed,
-            "final_return": float(np.mean(result.eval_returns)),
-            "final_train_return": float(train[-1]) if train.size else None,
-            "curve": [[int(s), float(r) if e else None]
-                      for s, r, e in zip(steps, returns, ended, strict=True)]}
+    return train_row(result, f"pgjax {pgjax.__version__} ({network})", seed)
 
 
 def run_purejaxrl(cfg: dict[str, Any], game: str, seed: int, python: Path) -> dict[str, Any]:
@@ -137,15 +128,7 @@ def rows_of(cfg: dict[str, Any], games: list[str],
         mlp = summarise_runs(runs[(game, "mlp")], f"pgjax {pgjax.__version__} (mlp)")
         peer = summarise_runs(runs[(game, "purejaxrl")], "PureJaxRL ppo.py")
         cnn = summarise_runs(runs[(game, "cnn")], f"pgjax {pgjax.__version__} (cnn)")
-        ratio = per_pair = None
-        if mlp["env_steps_per_s"] and peer["env_steps_per_s"]:
-            ratio = mlp["env_steps_per_s"] / peer["env_steps_per_s"]
-            per_pair = [a["env_steps_per_s"] / b["env_steps_per_s"] for a, b in
-                        zip(runs[(game, "mlp")], runs[(game, "purejaxrl")], strict=True)
-                        if b.get("env_steps_per_s")]
-        for row in (mlp, peer):
-            row["speed_ratio_pgjax_to_purejaxrl"] = ratio
-            row["speed_ratio_per_pair"] = per_pair
+        set_speed_ratios(mlp, peer, runs[(game, "mlp")], runs[(game, "purejaxrl")])
         for name, row in (("mlp", mlp), ("cnn", cnn)):
             row["network"] = {k: list(v) if isinstance(v, tuple) else v
                               for k, v in NETWORKS[name].items()}
@@ -207,14 +190,9 @@ def plot(runs: dict[tuple[str, str], list[dict[str, Any]]], path: Path) -> None:
     names = {"mlp": "pgjax MLP", "cnn": "pgjax CNN", "purejaxrl": "PureJaxRL ppo.py (MLP)"}
     curves = {}
     for (game, name), rs in runs.items():
-        pts = [r["curve"] for r in rs if r.get("curve")]
-        if not pts:
-            continue
-        n = min(len(p) for p in pts)
-        x = np.asarray([p[0] for p in pts[0][:n]], np.float64)
-        y = np.asarray([[np.nan if v is None else v for _, v in p[:n]] for p in pts],
-                       np.float64)
-        curves[f"{names[name]}, {game.split('-')[0]}"] = (x, y)
+        curve = seeds_curve(rs)
+        if curve is not None:
+            curves[f"{names[name]}, {game.split('-')[0]}"] = curve
     plot_curves(path, curves, "environment steps", "training episode return",
                 "PPO on MinAtar (gymnax)", fill="carry")
 

@@ -45,10 +45,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import PEERS, parse_args, report_run, summarise_runs, write_rows  # noqa: E402
+from _common import (  # noqa: E402
+    PEERS,
+    parse_args,
+    report_run,
+    seeds_curve,
+    set_speed_ratios,
+    summarise_runs,
+    train_row,
+    write_rows,
+)
 from _common import run_peer as run_common_peer  # noqa: E402
 
 import pgjax  # noqa: E402
@@ -95,18 +102,7 @@ def run_pgjax(cfg: dict[str, Any], observe: str, network: dict[str, Any], seed: 
     result = pgjax.train("CartPole-v1", "ppo", seed=seed,
                          env_options={"observe": observe} if observe != "full" else None,
                          **pgjax_settings(cfg, network))
-    returns = np.asarray(result.metrics["episode_return"], np.float64)
-    steps = np.asarray(result.metrics["env_steps"], np.float64)
-    ended = np.asarray(result.metrics["num_episodes"]) > 0
-    train = returns[ended]
-    return {"system": f"pgjax {pgjax.__version__} ({network['policy']})",
-            "compile_s": result.timing["compile_s"], "wall_s": result.timing["run_s"],
-            "env_steps_per_s": result.timing["env_steps_per_s"],
-            "env_steps": result.timing["env_steps"], "seed": seed,
-            "final_return": float(np.mean(result.eval_returns)),
-            "final_train_return": float(train[-1]) if train.size else None,
-            "curve": [[int(s), float(r) if e else None]
-                      for s, r, e in zip(steps, returns, ended, strict=True)]}
+    return train_row(result, f"pgjax {pgjax.__version__} ({network['policy']})", seed)
 
 
 def run_peer(cfg: dict[str, Any], observe: str, seed: int, python: Path) -> dict[str, Any]:
@@ -167,15 +163,7 @@ def rows_of(cfg: dict[str, Any], runs: dict[tuple[str, str], list[dict[str, Any]
         config = {**cfg, "observe": observe}
         pg = summarise_runs(runs[(observe, "pgjax")], f"pgjax {pgjax.__version__} (gru)")
         peer = summarise_runs(runs[(observe, "purejaxrl")], "PureJaxRL ppo_rnn.py")
-        ratio = per_pair = None
-        if pg["env_steps_per_s"] and peer["env_steps_per_s"]:
-            ratio = pg["env_steps_per_s"] / peer["env_steps_per_s"]
-            per_pair = [a["env_steps_per_s"] / b["env_steps_per_s"] for a, b in
-                        zip(runs[(observe, "pgjax")], runs[(observe, "purejaxrl")], strict=True)
-                        if b.get("env_steps_per_s")]
-        for row in (pg, peer):
-            row["speed_ratio_pgjax_to_purejaxrl"] = ratio
-            row["speed_ratio_per_pair"] = per_pair
+        set_speed_ratios(pg, peer, runs[(observe, "pgjax")], runs[(observe, "purejaxrl")])
         pg["network"] = {**RECURRENT, "hidden_sizes": list(RECURRENT["hidden_sizes"]),
                          "head_sizes": list(RECURRENT["head_sizes"])}
         pg["final_return_kind"] = (f"greedy evaluation, {cfg['eval_episodes']} episodes "
@@ -199,15 +187,10 @@ def plot(runs: dict[tuple[str, str], list[dict[str, Any]]], path: Path) -> None:
              "memoryless": "pgjax MLP (no memory)"}
     curves = {}
     for (observe, name), rs in runs.items():
-        pts = [r["curve"] for r in rs if r.get("curve")]
-        if not pts:
-            continue
-        n = min(len(p) for p in pts)
-        x = np.asarray([p[0] for p in pts[0][:n]], np.float64)
-        y = np.asarray([[np.nan if v is None else v for _, v in p[:n]] for p in pts],
-                       np.float64)
-        label = f"{names[name]}, {'positions only' if observe == 'positions' else 'full'}"
-        curves[label] = (x, y)
+        curve = seeds_curve(rs)
+        if curve is not None:
+            where = "positions only" if observe == "positions" else "full"
+            curves[f"{names[name]}, {where}"] = curve
     plot_curves(path, curves, "environment steps", "training episode return",
                 "Recurrent PPO on CartPole-v1 (full and positions only)",
                 hline=(500.0, "max"), fill="carry")

@@ -38,24 +38,35 @@ def _leaf(memory: object) -> np.ndarray:
     return np.asarray(jax.tree.leaves(memory)[0])
 
 
+def _memory_rollout(learner, hp, env, params, num_envs: int, num_steps: int,
+                    episodes: bool = False) -> tuple:
+    """``num_steps`` steps of ``num_envs`` environments with ``learner``'s fresh policy
+    and memory, as the trainer rolls out (a stream, or whole episodes with ``episodes``):
+    ``(state, batch, carry after)``."""
+    from pgjax.rollout import rollout_episodes
+
+    wrapped = training_env(env, episode_mode=episodes)
+    state = learner.init(jax.random.key(0), hp)
+    carry = reset_batch(jax.random.key(1), wrapped, params, num_envs)
+    carry = carry._replace(memory=learner.initial_memory(num_envs))
+
+    def act_fn(k, obs, memory):
+        return learner.act(k, state, obs, False, memory)
+
+    rollout = rollout_episodes if episodes else rollout_stream
+    rc, batch = jax.jit(lambda c: rollout(jax.random.key(2), wrapped, params, act_fn, c,
+                                          num_steps))(carry)
+    return state, batch, rc
+
+
 @pytest.fixture(scope="module")
 def short_rollout() -> tuple:
     """32 steps of 4 CartPole environments (max 8 steps per episode, so every one ends
     several times, by truncation and termination) with a GRU policy."""
     trainer, hp = _trainer(num_envs=4, num_steps=32, num_minibatches=2)
     env, params = pgjax.make("CartPole-v1", max_steps=8)
-    wrapped = training_env(env)
-    learner = trainer.learner
-    state = learner.init(jax.random.key(0), hp)
-    carry = reset_batch(jax.random.key(1), wrapped, params, 4)
-    carry = carry._replace(memory=learner.initial_memory(4))
-
-    def act_fn(k, obs, memory):
-        return learner.act(k, state, obs, False, memory)
-
-    rc, batch = jax.jit(lambda c: rollout_stream(jax.random.key(2), wrapped, params, act_fn,
-                                                 c, 32))(carry)
-    return learner, state, batch, rc
+    state, batch, rc = _memory_rollout(trainer.learner, hp, env, params, 4, 32)
+    return trainer.learner, state, batch, rc
 
 
 def test_memory_is_zero_at_every_episode_start(short_rollout: tuple) -> None:
@@ -213,22 +224,12 @@ def test_recurrent_reinforce_replays_each_episode_from_its_start() -> None:
     are the behaviour's, step for step, on every live step of episodes of different
     lengths; the memory after an episode's end does not reach the next column."""
     from pgjax.algos.reinforce import _scores
-    from pgjax.rollout import rollout_episodes
 
     trainer, hp = pgjax.make_trainer("TMaze-v0", "reinforce_baseline", **SMALL, num_envs=6,
                                      env_options={"length": 3})
     learner = trainer.learner
     env, params = pgjax.make("TMaze-v0", length=3)
-    wrapped = training_env(env, episode_mode=True)
-    state = learner.init(jax.random.key(0), hp)
-    carry = reset_batch(jax.random.key(1), wrapped, params, 6)
-    carry = carry._replace(memory=learner.initial_memory(6))
-
-    def act_fn(k, obs, memory):
-        return learner.act(k, state, obs, False, memory)
-
-    _, batch = jax.jit(lambda c: rollout_episodes(jax.random.key(2), wrapped, params, act_fn,
-                                                  c, 20))(carry)
+    state, batch, _ = _memory_rollout(learner, hp, env, params, 6, 20, episodes=True)
     valid = np.asarray(batch.valid)
     assert len(set(valid.sum(0).tolist())) > 1  # episodes of different lengths
     parts = learner.update.args[0]  # the learner's pieces (functools.partial)
