@@ -221,3 +221,15 @@ def seeds_curve(runs: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray] | N
     x = np.asarray([p[0] for p in pts[0][:n]], np.float64)
     y = np.asarray([[np.nan if v is None else v for _, v in p[:n]] for p in pts], np.float64)
     return x, y
+
+
+def report_rows(rows: list[dict[str, Any]], ratio_on: str) -> None:
+    """Print each row's speed and returns; rows whose system names ``ratio_on`` also get
+    their ``speed_ratio_pgjax_to_purejaxrl``."""
+    for row in rows:
+        ratio = row.get("speed_ratio_pgjax_to_purejaxrl")
+        shown = (f", pgjax/PureJaxRL {ratio:.2f}x" if ratio and ratio_on in row["system"]
+                 else "")
+        print(f"{row['task']} | {row['system']}: {row['env_steps_per_s']} steps/s, final "
+              f"return {row['final_return']}, last training return "
+              f"{row['final_train_return']}{shown}")

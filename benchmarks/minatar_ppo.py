@@ -48,6 +48,7 @@ from _common import (  # noqa: E402
     PEERS,
     parse_args,
     part_ceilings,
+    report_rows,
     report_run,
     run_peer,
     seeds_curve,
@@ -234,12 +235,7 @@ def main() -> None:
         games = games[:1]
     runs = interleaved_runs(cfg, games, repeats, args.quick, args.peer_python)
     rows = rows_of(cfg, games, runs)
-    for row in rows:
-        ratio = row.get("speed_ratio_pgjax_to_purejaxrl")
-        print(f"{row['task']} | {row['system']}: {row['env_steps_per_s']} steps/s, final "
-              f"return {row['final_return']}, last training return "
-              f"{row['final_train_return']}" + (f", pgjax/PureJaxRL {ratio:.2f}x"
-                                                if ratio and "mlp" in row["system"] else ""))
+    report_rows(rows, "mlp")
     write_rows(args.out, __file__, rows)
     plot(runs, Path(args.out) / "minatar_ppo.png")
 

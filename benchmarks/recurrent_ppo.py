@@ -49,6 +49,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import (  # noqa: E402
     PEERS,
     parse_args,
+    report_rows,
     report_run,
     seeds_curve,
     set_speed_ratios,
@@ -214,12 +215,7 @@ def main() -> None:
         cfg.update(total_steps=2048, eval_episodes=5)
     runs = interleaved_runs(cfg, repeats, args.quick, args.peer_python)
     rows = rows_of(cfg, runs)
-    for row in rows:
-        ratio = row.get("speed_ratio_pgjax_to_purejaxrl")
-        print(f"{row['task']} | {row['system']}: {row['env_steps_per_s']} steps/s, final "
-              f"return {row['final_return']}, last training return "
-              f"{row['final_train_return']}" + (f", pgjax/PureJaxRL {ratio:.2f}x"
-                                                if ratio and "pgjax" in row['system'] else ""))
+    report_rows(rows, "pgjax")
     write_rows(args.out, __file__, rows)
     plot(runs, Path(args.out) / "recurrent_ppo.png")
 
