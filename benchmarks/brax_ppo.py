@@ -2,32 +2,44 @@
 
 Both systems train the same networks (Brax's defaults: policy 4 x 32, value 5 x 256, swish,
 lecun-uniform weights, tanh-normal actions with a softplus state-dependent std) with the
-same configuration (``CONFIGS``: brax's published inverted_pendulum settings, and a small
-budget of ant's settings on hopper), three seeds each, interleaved. brax.training collects
-``batch_size x num_minibatches`` unrolls of ``unroll_length`` steps from ``num_envs``
-environments per update and runs ``num_updates_per_batch`` epochs of ``num_minibatches``
-minibatches; pgjax's run takes the same number of environment steps per update
-(``num_steps = batch_size x num_minibatches x unroll_length / num_envs`` per environment),
-the same epochs and minibatch size, and the same number of updates. Both evaluate the
-stochastic policy on 128 fresh episodes after every update (brax's evaluator; pgjax's
+same loss: pgjax runs its ``brax`` preset (V-trace advantages from lambda-returns over
+``unroll_length`` segments, recomputed with the current critic in every minibatch of whole
+segments; the normaliser updated with the batch first; no value, gradient or observation
+clipping) with each configuration's numbers (``CONFIGS``: brax's published
+inverted_pendulum settings, and a small budget of ant's settings on hopper and ant), three
+seeds each, interleaved. brax.training collects ``batch_size x num_minibatches`` unrolls of
+``unroll_length`` steps from ``num_envs`` environments per update and runs
+``num_updates_per_batch`` epochs of ``num_minibatches`` minibatches; pgjax's run takes the
+same number of environment steps per update (``num_steps = batch_size x num_minibatches x
+unroll_length / num_envs`` per environment), the same epochs and minibatches of
+``batch_size`` segments, and the same number of updates. Both evaluate the stochastic
+policy on 128 fresh episodes after every ``eval_every`` updates (brax's evaluator; pgjax's
 ``Trainer.evaluate``); evaluation time is not training time on either side.
 
-Differences that remain (they are the point of pgjax, or cosmetic): pgjax computes GAE over
-the whole ``num_steps`` rollout rather than per ``unroll_length`` segment, bootstraps a
-timeout from the real last observation (brax by default treats it as the end of the
-episode: ``bootstrap_on_timeout=False``), starts each episode from a fresh reset (brax's
-``AutoResetWrapper`` restores the first state it drew for that environment), clips
-normalised observations at 10, and its entropy bonus is the Gaussian's closed form
-(brax samples the tanh-normal's). brax.training's ``jax.device_put_replicated`` was
-removed in jax 0.10: the benchmark gives it a stand-in that puts the replicated value on
-the local device, never a change in pgjax.
+Differences that remain (they are the point of pgjax): pgjax bootstraps a timeout from the
+real last observation (brax by default masks it out of the loss:
+``bootstrap_on_timeout=False``) and starts each episode from a fresh reset, handed out by
+a pool drawn ahead (``reset_pool=1``; brax's ``AutoResetWrapper`` restores the first state
+it drew for that environment); brax draws its entropy estimate's noise per minibatch,
+pgjax once per update. brax.training's ``jax.device_put_replicated`` was removed in jax
+0.10: the benchmark gives it a stand-in that puts the replicated value on the local
+device, never a change in pgjax.
 
-Rows: ``system``, ``task``, ``config``, ``compile_s`` (brax: the first update's time less
-the median of the others, which is its compile), ``wall_s`` (training only), training
-``env_steps_per_s`` (steady state: brax's own ``training/sps`` of the updates after the
-first, pgjax's steps over training time), ``final_return`` (mean over seeds), per-seed
-lists, and the curves; ``ceiling`` rows time the bare environment step (random actions)
-through brax's API and through pgjax's adapter, the bound on either trainer's speed.
+Rows: ``system``, ``task``, ``config``, ``compile_s`` and ``compile_s_pieces`` (pgjax: its
+init, training chunk and evaluation programs, each compiled on its own; brax: its setup
+before the first evaluation, that evaluation's time less the quickest one's, and the first
+update's time less the median of the later ones), ``start_s`` (from the call to the end
+of the first evaluated update: what a user waits for a first result), ``wall_s``
+(training only), training ``env_steps_per_s`` (steady state: brax's own ``training/sps``
+of the updates after the first, pgjax's steps over training time), ``final_return`` (mean
+over seeds), the return at every evaluation point (mean, min, max, std over seeds),
+``time_to_threshold`` (compilation plus training time to the first evaluation at or above
+``THRESHOLDS``, per seed and median), per-seed lists and the curves; pgjax's row adds its
+ratios to brax's and ``parity_vs_brax`` (from 40% of the budget on, is pgjax's mean at
+least brax's less the larger seed std; at the end at least equal). ``ceiling`` rows time
+the bare environment step (random actions) through brax's API and through pgjax's adapter
+(with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
+trainer's speed.
 ``--quick`` (the test suite's smoke run) trains pgjax on inverted_pendulum with one seed
 (brax.training's row says ``skipped``: its compile would double the smoke run).
 """
@@ -49,10 +61,6 @@ from _common import parse_args, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
 
-BRAX_NETWORKS = {
-    "hidden_sizes": (32,) * 4, "value_hidden_sizes": (256,) * 5, "activation": "swish",
-    "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True, "min_std": 1e-3,
-}
 # brax.training's names; pgjax's are derived in pgjax_settings
 CONFIGS: dict[str, dict[str, Any]] = {
     "inverted_pendulum": {
@@ -68,7 +76,19 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "unroll_length": 5, "discounting": 0.97, "learning_rate": 3e-4,
         "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
     },
+    # the same small budget of ant's settings on ant, on the spring backend (generalized
+    # ant compiles and steps several times slower on this CPU)
+    "ant": {
+        "backend": "spring", "num_timesteps": 491_520, "num_envs": 512,
+        "batch_size": 256, "num_minibatches": 32, "num_updates_per_batch": 4,
+        "unroll_length": 5, "discounting": 0.97, "learning_rate": 3e-4,
+        "entropy_cost": 1e-2, "reward_scaling": 10.0, "eval_every": 2,
+    },
 }
+# Returns whose first evaluation at or above them times a run (wall time to threshold,
+# compilation included): brax's solved pendulum, and about what brax.training reaches
+# within the small budgets
+THRESHOLDS = {"inverted_pendulum": 950.0, "hopper": 200.0, "ant": 0.0}
 # The smoke run: two updates, 8 evaluation episodes of at most 100 steps, on the spring
 # backend, which both systems compile faster than the generalized one (the script's path
 # is the same)
@@ -97,43 +117,46 @@ def num_updates(cfg: dict) -> int:
 
 
 def pgjax_settings(cfg: dict) -> dict:
-    """pgjax's settings of a brax.training configuration (same steps per update, epochs,
-    minibatch size and number of updates)."""
+    """pgjax's settings of a brax.training configuration: the ``brax`` preset (brax's
+    networks and loss) with the configuration's numbers, the same steps per update, epochs,
+    minibatch size (``batch_size`` segments of ``unroll_length`` steps) and number of
+    updates, and a pool of fresh resets."""
     per_env, rem = divmod(steps_per_update(cfg), cfg["num_envs"])
     if rem:
         raise ValueError(f"batch_size x num_minibatches x unroll_length must divide by "
                          f"num_envs: {cfg}")
     return {
+        "preset": "brax", "advantage_segment": cfg["unroll_length"], "reset_pool": 1,
         "num_envs": cfg["num_envs"], "num_steps": per_env,
         "total_steps": num_updates(cfg) * steps_per_update(cfg),
         "num_epochs": cfg["num_updates_per_batch"], "num_minibatches": cfg["num_minibatches"],
-        "learning_rate": cfg["learning_rate"], "anneal_lr": False,
-        "gamma": cfg["discounting"], "gae_lambda": 0.95, "clip_eps": 0.3,
-        "entropy_coef": cfg["entropy_cost"], "value_coef": 0.5, "clip_value": False,
-        "max_grad_norm": 1e9,  # brax.training clips no gradient by default
-        "reward_scale": cfg["reward_scaling"], "normalize_observations": True,
-        "normalize_advantages": True,
+        "learning_rate": cfg["learning_rate"], "gamma": cfg["discounting"],
+        "entropy_coef": cfg["entropy_cost"], "reward_scale": cfg["reward_scaling"],
         "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
-        "eval_deterministic": False,
-        "eval_max_steps": episode_length(cfg), **BRAX_NETWORKS,
+        "eval_max_steps": episode_length(cfg),
     }
+
+
+def _compiled(fn: Any, *args: Any) -> tuple[Any, float]:
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - t0
 
 
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
     options = {"backend": cfg["backend"], "max_steps": episode_length(cfg)}
+    t_start = time.perf_counter()
     trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
     key = jax.random.key(seed)
-    t0 = time.perf_counter()
-    init = jax.jit(trainer.init).lower(key, hp).compile()
+    init, init_s = _compiled(trainer.init, key, hp)
     carry = init(key, hp)
     every = cfg["eval_every"]
-    step = jax.jit(lambda c, h: trainer.run(c, h, every)).lower(carry, hp).compile()
-    evaluate = jax.jit(lambda k, s: trainer.evaluate(k, s)).lower(
-        key, carry.learner_state).compile()
-    compile_s = time.perf_counter() - t0
-    curve, train_s = [], 0.0
+    step, run_s = _compiled(lambda c, h: trainer.run(c, h, every), carry, hp)
+    evaluate, eval_s = _compiled(lambda k, s: trainer.evaluate(k, s), key, carry.learner_state)
+    pieces = {"init": init_s, "training": run_s, "evaluation": eval_s}
+    curve, train_s, start_s = [], 0.0, None
     per = trainer.num_envs * trainer.num_steps
     for i in range(trainer.num_iterations // every):
         t1 = time.perf_counter()
@@ -142,8 +165,10 @@ def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
         train_s += time.perf_counter() - t1
         returns = evaluate(jax.random.fold_in(key, 10_000 + i), carry.learner_state)
         curve.append((train_s, (i + 1) * every * per, float(jnp.mean(returns))))
+        start_s = start_s or time.perf_counter() - t_start
     steps = trainer.num_iterations * per
-    return {"compile_s": compile_s, "wall_s": train_s, "env_steps": steps,
+    return {"compile_s": sum(pieces.values()), "compile_s_pieces": pieces,
+            "start_s": start_s, "wall_s": train_s, "env_steps": steps,
             "env_steps_per_s": steps / train_s, "final_return": curve[-1][2], "curve": curve}
 
 
@@ -172,10 +197,13 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
     with contextlib.redirect_stdout(sys.stderr):  # mujoco's import prints to stdout
         from brax import envs
         from brax.training.agents.ppo import train as ppo
+    t_start = time.perf_counter()
     env = envs.get_environment(task, backend=cfg["backend"])
     points: list[tuple[int, dict]] = []
+    stamps: list[float] = []
 
     def progress(num_steps: int, metrics: dict) -> None:
+        stamps.append(time.perf_counter() - t_start)
         points.append((int(num_steps), {k: float(v) for k, v in metrics.items()}))
 
     with replicated_stand_in():
@@ -195,18 +223,27 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
     walls = np.diff([0.0] + [m["training/walltime"] for _, m in trained])
     # brax's epochs compile on first use, and its second compiles again here (the
     # replicated state comes back from pmap with another sharding): an epoch's time above
-    # the steady median counts as compilation
+    # the steady median is compilation; only the first epoch's counts as brax's own (the
+    # second's comes from the stand-in), and neither counts as training time
     steady = float(np.median(walls[2:] if len(walls) > 2 else walls[-1:]))
     excess = np.maximum(walls - steady, 0.0)
-    compile_s = float(excess.sum())
-    train_s = float(sum(walls)) - compile_s
+    train_s = float(sum(walls)) - float(excess.sum())
+    # the pieces before training: setup (the environment's reset, the networks' init)
+    # until the first evaluation begins, and that evaluation's compile (its time less the
+    # quickest evaluation's: brax's evaluator compiles again at later evaluations here, so
+    # the quickest one still holds a compile and this piece is an underestimate)
+    evals = [m["eval/epoch_eval_time"] for _, m in points]
+    pieces = {"setup": stamps[0] - evals[0], "evaluation": evals[0] - min(evals),
+              "training": float(excess[0])}
+    compile_s = sum(pieces.values())
     steps = trained[-1][0]
     sps = [m["training/sps"] for _, m in trained[2:]] or [steps / train_s]
     curve, elapsed = [], 0.0
     for (s, m), w, e in zip(trained, walls, excess, strict=True):
         elapsed += float(w - e)
         curve.append((elapsed, s, m["eval/episode_reward"]))
-    return {"compile_s": compile_s, "wall_s": train_s, "env_steps": steps,
+    return {"compile_s": compile_s, "compile_s_pieces": pieces, "start_s": stamps[1],
+            "wall_s": train_s, "env_steps": steps,
             "env_steps_per_s": float(np.median(sps)), "final_return": curve[-1][2],
             "curve": curve}
 
@@ -240,9 +277,12 @@ def ceiling_rows(task: str, cfg: dict, num_steps: int) -> list[dict]:
 
         return pgjax.rollout.rollout_stream(k, wrapped, params, act, c, num_steps)[0]
 
+    pooled = carry._replace(pool=pgjax.rollout.draw_pool(jax.random.key(4), wrapped, params,
+                                                         n))
     rows = []
     for system, fn, init in (("brax.envs (jit vmap step)", brax_run, state),
-                             ("pgjax adapter (rollout_stream)", pgjax_run, carry)):
+                             ("pgjax adapter (rollout_stream)", pgjax_run, carry),
+                             ("pgjax adapter with reset_pool=1", pgjax_run, pooled)):
         t0 = time.perf_counter()
         compiled = jax.jit(fn).lower(init, jax.random.key(2)).compile()
         compile_s = time.perf_counter() - t0
@@ -298,12 +338,48 @@ def update_ceiling_rows(task: str, cfg: dict) -> list[dict]:
     return rows
 
 
+def time_to_threshold(run: dict, threshold: float) -> float | None:
+    """Compilation plus training time until the first evaluation at or above
+    ``threshold`` (``None``: never reached)."""
+    for train_s, _, ret in run["curve"]:
+        if ret >= threshold:
+            return float(run["compile_s"] + train_s)
+    return None
+
+
+def parity(ours: dict, peer: dict, from_fraction: float = 0.4) -> dict:
+    """The learning comparison at the shared evaluation points: from ``from_fraction`` of
+    the budget on, pgjax's mean return at least brax's less the larger of the two seed
+    standard deviations, and at the end at least brax's mean."""
+    mine, theirs = (np.asarray([[p[2] for p in c] for c in row["curves"]])
+                    for row in (ours, peer))
+    steps = [p[1] for p in ours["curves"][0]]
+    late = [i for i, x in enumerate(steps) if x >= from_fraction * steps[-1]]
+    margin = np.maximum(mine.std(0), theirs.std(0))
+    holds = [bool(mine[:, i].mean() >= theirs[:, i].mean() - margin[i]) for i in late]
+    return {"points_from": steps[late[0]], "within_a_std": holds,
+            "end_at_least_equal": bool(mine[:, -1].mean() >= theirs[:, -1].mean())}
+
+
 def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
     finals = [r["final_return"] for r in runs]
+    returns = np.asarray([[p[2] for p in r["curve"]] for r in runs])  # [seeds, points]
+    threshold = THRESHOLDS[task]
+    reached = [time_to_threshold(r, threshold) for r in runs]
     return {
         "system": system, "task": f"brax/{task}",
         "config": {**cfg, "seeds": len(runs)},
         "compile_s": float(np.median([r["compile_s"] for r in runs])),
+        "compile_s_pieces": {k: float(np.median([r["compile_s_pieces"][k] for r in runs]))
+                             for k in runs[0]["compile_s_pieces"]},
+        "start_s": float(np.median([r["start_s"] for r in runs])),
+        "eval_steps": [p[1] for p in runs[0]["curve"]],
+        "eval_return_mean": returns.mean(0).tolist(),
+        "eval_return_min": returns.min(0).tolist(),
+        "eval_return_max": returns.max(0).tolist(),
+        "eval_return_std": returns.std(0).tolist(),
+        "threshold": threshold, "time_to_threshold_per_seed": reached,
+        "time_to_threshold": (float(np.median(reached)) if None not in reached else None),
         "wall_s": float(np.median([r["wall_s"] for r in runs])),
         "env_steps_per_s": float(np.median([r["env_steps_per_s"] for r in runs])),
         "env_steps_per_s_per_seed": [r["env_steps_per_s"] for r in runs],
@@ -385,6 +461,8 @@ def main() -> None:
             bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
             pg["speed_ratio_vs_brax"] = pg["env_steps_per_s"] / bx["env_steps_per_s"]
             pg["return_minus_brax"] = pg["final_return"] - bx["final_return"]
+            pg["compile_ratio_vs_brax"] = pg["compile_s"] / bx["compile_s"]
+            pg["parity_vs_brax"] = parity(pg, bx)
         else:
             bx = {"system": "brax.training " + _brax_version(), "task": f"brax/{task}",
                   "config": cfg, "status": "skipped", "reason": "--quick trains pgjax only",

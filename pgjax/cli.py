@@ -559,7 +559,7 @@ def algo_listing(name: str, env: str | None = None) -> list[str]:
     """Lines listing every setting of algorithm ``name`` with its default (on ``env``, with
     the per-environment defaults applied) and its meaning."""
     import pgjax
-    from pgjax.algos import apply_settings, env_defaults
+    from pgjax.algos import PRESETS, apply_settings, env_defaults
     from pgjax.settings import describe
 
     spec = pgjax.get_algo(name)
@@ -572,6 +572,12 @@ def algo_listing(name: str, env: str | None = None) -> list[str]:
                        "loop": loop})
     if extra:
         lines.append(f"defaults for {env}: " + ", ".join(f"{k}={v}" for k, v in extra.items()))
+    known = spec.settings()
+    for preset, table in PRESETS.items():
+        if all(k in known for k in table):
+            lines.append(f"preset {preset!r} (--set preset={preset} or pgjax.train(..., "
+                         f"preset={preset!r})): " + ", ".join(f"{k}={v}" for k, v in
+                                                            table.items()))
     return lines
 
 

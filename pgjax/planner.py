@@ -33,6 +33,7 @@ from pgjax.algos import (
     apply_settings,
     env_defaults,
     get_algo,
+    preset_settings,
     registered_algos,
     used_settings,
 )
@@ -114,7 +115,9 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     ``make_trainer`` and ``plan`` both start here."""
     env_obj, env_params, env_name = _resolve_env(env, env_options)
     spec, name = _resolve_algo(algo)
-    merged = {**env_defaults(spec, env_name), **settings}
+    preset = settings.pop("preset", None)
+    merged = {**env_defaults(spec, env_name), **preset_settings(spec, name, preset),
+              **settings}
     config, hparams, loop = apply_settings(spec, merged, name)
     if spec.rollout_mode == "candidates":
         learner, shape = _build_search(env_obj, spec, config, loop, name)

@@ -168,7 +168,10 @@ def advantages_and_targets(
     """Advantages and value targets of one trajectory segment.
 
     ``method="gae"``: GAE advantages, targets ``A + V`` (the lambda-returns);
-    ``method="nstep"``: n-step return targets, advantages ``G - V``. Both bootstrap a
+    ``method="vtrace"``: the same targets ``v_t``, advantages ``r_t + gamma v_{t+1} - V(s_t)``
+    (V-trace's on-policy policy-gradient advantage, Espeholt et al. 2018, and
+    brax.training's PPO: the first step's trace is not discounted by lambda);
+    ``method="nstep"``: n-step return targets, advantages ``G - V``. All bootstrap a
     truncated step from ``next_values`` (``V(final_obs)``) and never a terminated one;
     the step after the segment bootstraps from ``next_values[T - 1]``.
 
@@ -176,16 +179,23 @@ def advantages_and_targets(
         rewards, values, next_values, terminated, truncated: ``[T]``; ``values[t]`` is
             ``V(obs[t])`` and ``next_values[t]`` is ``V(final_obs[t])``.
         gamma, lam: discount and GAE trace parameter.
-        method: ``"gae"`` or ``"nstep"``.
+        method: ``"gae"``, ``"vtrace"`` or ``"nstep"``.
         n_step: steps of the n-step return.
 
     Returns:
         ``(advantages[T], targets[T])``.
     """
-    if method == "gae":
+    if method in ("gae", "vtrace"):
         adv = gae(rewards, values, terminated, truncated, next_values, next_values[-1],
                   gamma, lam)
-        return adv, adv + values
+        targets = adv + values
+        if method == "gae":
+            return adv, targets
+        # r_t + gamma v_{t+1} - V(s_t), v_{t+1} the following step's lambda-return (its
+        # own bootstrap where the episode or the segment ends)
+        following = jnp.concatenate([targets[1:], next_values[-1:]])
+        next_v = _next_values(terminated, truncated, next_values, following)
+        return rewards + gamma * next_v - values, targets
     targets = nstep_returns(rewards, terminated, truncated, next_values, gamma, n_step)
     return targets - values, targets
 
@@ -200,13 +210,33 @@ def batch_advantages_and_targets(
     lam: float | Array,
     method: str = "gae",
     n_step: int = 5,
+    segment: int | None = None,
 ) -> tuple[Array, Array]:
-    """``advantages_and_targets`` vmapped over the environments of ``[T, B]`` arrays."""
-    return jax.vmap(  # type: ignore[no-any-return]
-        lambda r, v, nv, te, tr: advantages_and_targets(r, v, nv, te, tr, gamma, lam, method,
-                                                        n_step),
-        in_axes=1, out_axes=1,
-    )(rewards, values, next_values, terminated, truncated)
+    """``advantages_and_targets`` vmapped over the environments of ``[T, B]`` arrays.
+
+    With ``segment`` ``W`` (a divisor of ``T``) each environment's rollout is cut into
+    ``T / W`` segments of ``W`` steps, each a trajectory of its own: the last step of a
+    segment bootstraps from ``next_values`` there (``V`` of the observation it reached)
+    and no trace crosses a segment's end (brax.training's ``unroll_length`` windows).
+    """
+    def per_env(r: Array, v: Array, nv: Array, te: Array, tr: Array) -> tuple[Array, Array]:
+        return advantages_and_targets(r, v, nv, te, tr, gamma, lam, method, n_step)
+
+    arrays = (rewards, values, next_values, terminated, truncated)
+    if segment is None or segment == rewards.shape[0]:
+        return jax.vmap(per_env, in_axes=1, out_axes=1)(*arrays)  # type: ignore[no-any-return]
+    t, b = rewards.shape
+    if t % segment:
+        raise ValueError(f"segment={segment} does not divide the rollout of {t} steps")
+    # [T, B] -> [W, T / W x B]: segment-major columns, each a trajectory
+    cut = [x.reshape(t // segment, segment, b).swapaxes(0, 1).reshape(segment, -1)
+           for x in arrays]
+    adv, targets = jax.vmap(per_env, in_axes=1, out_axes=1)(*cut)
+
+    def back(x: Array) -> Array:
+        return x.reshape(segment, t // segment, b).swapaxes(0, 1).reshape(t, b)
+
+    return back(adv), back(targets)
 
 
 def normalize_advantages(advantage: Array) -> Array:

@@ -18,13 +18,96 @@ ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
 ActionMap = Callable[[Array], Array] | None
 
 
+class ResetPool(NamedTuple):
+    """Fresh reset states drawn ahead in one batch and handed out, each once, where
+    episodes end (``reset_pool``).
+
+    Attributes:
+        states: the states below ``AutoReset``, leaves ``[P, ...]``.
+        obs: their first observations ``[P, *obs_shape]``.
+        next: ``[]`` int32, the first state not yet handed out.
+        key: the key of the next draw.
+    """
+
+    states: Any
+    obs: Any
+    next: Array
+    key: PRNGKey
+
+    @property
+    def size(self) -> int:
+        return int(jax.tree.leaves(self.obs)[0].shape[0])
+
+
 class RolloutCarry(NamedTuple):
-    """Environment states and current observations of ``B`` parallel environments, and the
-    policy's memory of each (``None`` for a memoryless policy)."""
+    """Environment states and current observations of ``B`` parallel environments, the
+    policy's memory of each (``None`` for a memoryless policy) and the pool of fresh
+    resets (``None``: each ended environment resets in its step)."""
 
     env_state: Any
     obs: Any
     memory: Any = None
+    pool: ResetPool | None = None
+
+
+def draw_pool(key: PRNGKey, env: Environment, env_params: Any, size: int) -> ResetPool:
+    """``size`` fresh resets of ``env``, the environment below ``training_env``'s
+    ``AutoReset`` (each from its own key), none handed out yet."""
+    pool = reset_with_pool(key, env, env_params, 0, size).pool
+    assert pool is not None
+    return pool
+
+
+def reset_with_pool(key: PRNGKey, env: Environment, env_params: Any, num_envs: int,
+                    pool_size: int) -> RolloutCarry:
+    """``num_envs`` reset environments and a pool of ``pool_size`` more fresh resets, all
+    drawn in one batched reset (one reset in the compiled program, not two)."""
+    if not isinstance(env, AutoReset):
+        raise ValueError(f"a reset pool needs AutoReset at the top of the stack "
+                         f"(training_env); got {env!r}")
+    k_draw, k_next = jax.random.split(key)
+    states, ts = jax.vmap(env.env.reset, in_axes=(0, None))(
+        jax.random.split(k_draw, num_envs + pool_size), env_params)
+
+    def head(x: Array) -> Array:
+        return x[:num_envs]
+
+    def tail(x: Array) -> Array:
+        return x[num_envs:]
+
+    pool = ResetPool(jax.tree.map(tail, states), jax.tree.map(tail, ts.obs),
+                     jnp.zeros((), jnp.int32), k_next)
+    return RolloutCarry(jax.tree.map(head, states), jax.tree.map(head, ts.obs), pool=pool)
+
+
+def _batch_select(done: Array, on_true: Any, on_false: Any) -> Any:
+    """Leaves ``[B, ...]``: ``on_true`` where ``done[B]``, else ``on_false``."""
+    return jax.tree.map(
+        lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b),
+        on_true, on_false)
+
+
+def reset_from_pool(env: AutoReset, env_params: Any, pool: ResetPool, state: Any, ts: Any
+                    ) -> tuple[Any, Any, ResetPool]:
+    """Continue the ``B`` environments whose step ended an episode from the pool's next
+    unused states, in order of the environment index (``AutoReset`` does the same with a
+    reset drawn in the step); ``ts.obs`` becomes their first observation. When the pool
+    has fewer unused states than ended episodes it is drawn again first (``P >= B``), so
+    no state is handed out twice.
+
+    Returns:
+        ``(states[B], ts, pool)``.
+    """
+    done = ts.terminated | ts.truncated
+    size = pool.size
+    need = jnp.sum(done, dtype=jnp.int32)
+    pool = jax.lax.cond(pool.next + need > size,
+                        lambda p: draw_pool(p.key, env, env_params, size), lambda p: p, pool)
+    index = jnp.where(done, pool.next + jnp.cumsum(done, dtype=jnp.int32) - 1, 0)
+    fresh = jax.tree.map(lambda x: x[index], (pool.states, pool.obs))
+    state = _batch_select(done, fresh[0], state)
+    obs = _batch_select(done, fresh[1], ts.obs)
+    return state, ts._replace(obs=obs), pool._replace(next=pool.next + need)
 
 
 def training_env(env: Environment, episode_mode: bool = False) -> Environment:
@@ -68,8 +151,15 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
         else:
             action, log_prob, memory = act_fn(k_act, c.obs, c.memory)  # type: ignore[call-arg,misc]
         to_env = action if env_action is None else env_action(action)
-        env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
-            step_keys, c.env_state, to_env, env_params, predrawn)
+        pool = c.pool
+        if pool is None:
+            env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
+                step_keys, c.env_state, to_env, env_params, predrawn)
+        else:  # the step below AutoReset, then the ended ones from the pool
+            assert isinstance(env, AutoReset)
+            env_state, ts = jax.vmap(env.env.step, in_axes=(0, 0, 0, None, 0))(
+                step_keys, c.env_state, to_env, env_params, predrawn)
+            env_state, ts, pool = reset_from_pool(env, env_params, pool, env_state, ts)
         info = dict(ts.info)
         episode: EpisodeInfo = info.pop("episode")
         done = ts.terminated | ts.truncated
@@ -89,7 +179,7 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
         still = alive & ~done if episode_mode else alive
         if memory is not None:
             memory = reset_memory(memory, done)
-        return RolloutCarry(env_state, ts.obs, memory), still, trans
+        return RolloutCarry(env_state, ts.obs, memory, pool), still, trans
 
     return one_step
 
@@ -106,8 +196,9 @@ def _step_inputs(key: PRNGKey, env: Environment, env_params: Any, carry: Rollout
     keys = jax.random.split(key, (num_steps, num_envs + 1))
     act_keys, env_keys = keys[:, 0], keys[:, 1:]
     predrawn = None
-    if predraw:
-        env_keys, predrawn = env.predraw(env_keys, env_params)
+    if predraw:  # with a pool, the resets come from it: only what is below draws ahead
+        below = env.env if carry.pool is not None and isinstance(env, AutoReset) else env
+        env_keys, predrawn = below.predraw(env_keys, env_params)
     return (act_keys, env_keys, predrawn), jnp.ones((num_envs,), bool)
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from pgjax.returns import episode_return, gae, reward_to_go
+from pgjax.returns import batch_advantages_and_targets, episode_return, gae, reward_to_go
+from pgjax.types import Array
 
 R = jnp.array([1.0, 0.5, -0.2, 2.0, 0.0, 1.0])
 V = jnp.array([0.5, 0.4, 0.3, 0.8, 0.1, 0.6])
@@ -89,3 +91,69 @@ def test_reinforce_weights_bootstrap_only_truncated_episodes() -> None:
     np.testing.assert_allclose(disc[:, 0], [1.0, 0.5, 0.25])
     whole, _ = step_weights(batch, 0.5, "return")
     np.testing.assert_allclose(whole, jnp.full((t, b), 1.75))
+
+
+def _python_segments(r, v, nv, term, trunc, gamma, lam, window, vtrace=False):
+    """Per environment, per segment of ``window`` steps: GAE (or V-trace's advantage
+    ``r + gamma v_next - V``) written out with loops; ``nv[t]`` is V(final_obs[t])."""
+    t_len, b = len(r), len(r[0])
+    adv = [[0.0] * b for _ in range(t_len)]
+    tgt = [[0.0] * b for _ in range(t_len)]
+    for e in range(b):
+        for start in range(0, t_len, window):
+            end = start + window
+            acc = 0.0
+            for t in reversed(range(start, end)):
+                boot = nv[t][e] if (trunc[t][e] or t == end - 1) else v[t + 1][e]
+                nxt = 0.0 if term[t][e] else boot
+                delta = r[t][e] + gamma * nxt - v[t][e]
+                done = term[t][e] or trunc[t][e]
+                acc = delta + (0.0 if done or t == end - 1 else gamma * lam * acc)
+                adv[t][e], tgt[t][e] = acc, acc + v[t][e]
+            if vtrace:
+                for t in range(start, end):
+                    follow = tgt[t + 1][e] if t + 1 < end else nv[t][e]
+                    nxt = 0.0 if term[t][e] else nv[t][e] if trunc[t][e] else follow
+                    adv[t][e] = r[t][e] + gamma * nxt - v[t][e]
+    return adv, tgt
+
+
+def _segment_problem() -> tuple[Array, ...]:
+    k = jax.random.split(jax.random.key(3), 5)
+    t, b = 12, 3
+    r = jax.random.normal(k[0], (t, b))
+    v = jax.random.normal(k[1], (t, b))
+    nv = jax.random.normal(k[2], (t, b))
+    term = jax.random.uniform(k[3], (t, b)) < 0.15
+    trunc = (jax.random.uniform(k[4], (t, b)) < 0.15) & ~term
+    return r, v, nv, term, trunc
+
+
+@pytest.mark.parametrize("method", ["gae", "vtrace"])
+@pytest.mark.parametrize("window", [3, 4, 12])
+def test_segment_advantages_equal_a_python_loop(method: str, window: int) -> None:
+    """Segment-wise GAE (brax.training's unroll windows): each segment bootstraps from
+    V(final_obs) at its last step and no trace crosses its end; V-trace's advantage is
+    ``r + gamma v_{t+1} - V`` with ``v`` the lambda-returns."""
+    r, v, nv, term, trunc = _segment_problem()
+    adv, tgt = batch_advantages_and_targets(r, v, nv, term, trunc, 0.97, 0.9, method,
+                                            segment=window)
+    lists = [np.asarray(x).tolist() for x in (r, v, nv, term, trunc)]
+    e_adv, e_tgt = _python_segments(*lists, 0.97, 0.9, window, method == "vtrace")
+    np.testing.assert_allclose(adv, e_adv, atol=1e-5)
+    np.testing.assert_allclose(tgt, e_tgt, atol=1e-5)
+
+
+def test_segments_cut_the_trace_and_vtrace_is_not_gae() -> None:
+    r, v, nv, term, trunc = _segment_problem()
+    whole = batch_advantages_and_targets(r, v, nv, term, trunc, 0.97, 0.9)[0]
+    cut = batch_advantages_and_targets(r, v, nv, term, trunc, 0.97, 0.9, segment=4)[0]
+    # the last step of every segment bootstraps; steps after it are the same
+    assert not np.allclose(whole[:4], cut[:4])
+    np.testing.assert_allclose(whole[8:], cut[8:], atol=1e-6)
+    vt = batch_advantages_and_targets(r, v, nv, term, trunc, 0.97, 0.9, "vtrace")
+    # same targets, other advantages, equal to GAE with lambda 1 on the first step only
+    np.testing.assert_allclose(vt[1], whole + v, atol=1e-5)
+    assert not np.allclose(vt[0], whole)
+    with pytest.raises(ValueError, match="segment=5 does not divide the rollout of 12"):
+        batch_advantages_and_targets(r, v, nv, term, trunc, 0.97, 0.9, segment=5)

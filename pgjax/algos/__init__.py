@@ -175,6 +175,53 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+# Named sets of settings (``pgjax.train(..., preset=NAME)``), applied after the
+# per-environment defaults and before the user's settings.
+PRESETS: dict[str, dict[str, Any]] = {
+    # brax.training's PPO (brax/training/agents/ppo): its networks, its loss (V-trace
+    # advantages from lambda-returns, recomputed with the current critic in every minibatch
+    # of whole unroll_length segments, the observation statistics updated with the batch
+    # first and not clipped, no value or gradient clipping, a constant learning rate) and
+    # the numbers of its published locomotion configurations (ant: unroll 5, 4 epochs of
+    # 32 minibatches, discount 0.97, lr 3e-4, entropy 1e-2, reward scaling 10; 16 unrolls
+    # per environment and update). One difference stays: a time limit bootstraps from
+    # V(final_obs) (brax masks it out of the loss).
+    "brax": {
+        "hidden_sizes": (32,) * 4, "value_hidden_sizes": (256,) * 5, "activation": "swish",
+        "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True,
+        "min_std": 1e-3, "advantage": "vtrace", "advantage_segment": 5,
+        "advantage_recompute": "minibatch", "normalize_observations": True,
+        "obs_stats_first": True, "obs_clip": 1e6, "normalize_advantages": True,
+        "clip_value": False, "anneal_lr": False, "clip_eps": 0.3, "gae_lambda": 0.95,
+        "value_coef": 0.5, "max_grad_norm": 1e9, "num_epochs": 4, "num_minibatches": 32,
+        "num_steps": 80, "gamma": 0.97, "learning_rate": 3e-4, "entropy_coef": 1e-2,
+        "reward_scale": 10.0, "eval_deterministic": False,
+    },
+}
+
+
+def preset_settings(algo: AlgoSpec, algo_name: str, preset: str | None) -> dict[str, Any]:
+    """The settings of ``PRESETS[preset]`` (``{}`` for ``None``).
+
+    Raises:
+        ValueError: for an unknown preset, or one whose settings ``algo`` does not have.
+    """
+    if preset is None:
+        return {}
+    if preset not in PRESETS:
+        raise unknown_name("preset", preset, sorted(PRESETS))
+    table = PRESETS[preset]
+    known = algo.settings()
+    missing = sorted(k for k in table if k not in known)
+    if missing:
+        takers = sorted(n for n, spec in _ALGOS.items()
+                        if all(k in spec.settings() for k in table))
+        raise ValueError(f"preset={preset!r} is not allowed for {algo_name}: it has no "
+                         f"setting(s) {', '.join(missing)}; the algorithms that take it: "
+                         f"{', '.join(takers) or 'none'}")
+    return dict(table)
+
+
 def env_defaults(algo: AlgoSpec, env_name: str | None) -> dict[str, Any]:
     """The per-environment defaults (``ENV_DEFAULTS``) that apply to ``algo``.
 
@@ -347,6 +394,7 @@ register_algo(
 
 __all__ = [
     "ENV_DEFAULTS",
+    "PRESETS",
     "ActorCriticConfig",
     "ActorCriticHParams",
     "ActorCriticState",
@@ -365,6 +413,7 @@ __all__ = [
     "clipped_surrogate",
     "conjugate_gradient",
     "env_defaults",
+    "preset_settings",
     "fisher_vector_product",
     "get_algo",
     "linear_decay",

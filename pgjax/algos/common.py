@@ -69,6 +69,7 @@ def sgd_epochs(
     num_epochs: int,
     num_minibatches: int,
     stop_fn: Callable[[Metrics], Array] | None = None,
+    refresh_fn: Callable[[Any, Any], Any] | None = None,
 ) -> tuple[Any, Any, Metrics]:
     """Epochs of shuffled minibatch gradient steps on ``loss_fn``.
 
@@ -87,6 +88,9 @@ def sgd_epochs(
         num_epochs, num_minibatches: static; ``num_minibatches`` must divide ``N``.
         stop_fn: optional ``stop_fn(epoch_metrics) -> bool``; once true after an epoch,
             the later epochs leave the parameters unchanged (target-KL early stop).
+        refresh_fn: optional ``refresh_fn(params, data) -> data`` applied at the start of
+            every epoch, before the shuffle (advantages recomputed with the current
+            critic).
 
     Returns:
         ``(params, opt_state, metrics)``: the metrics of ``loss_fn`` plus ``loss`` and
@@ -113,8 +117,9 @@ def sgd_epochs(
     def epoch(carry: tuple[Any, Any, Array], perm: Array
               ) -> tuple[tuple[Any, Any, Array], Metrics]:
         p, s, active = carry
+        fresh = data if refresh_fn is None else refresh_fn(p, data)
         mbs = jax.tree.map(lambda x: x[perm].reshape((num_minibatches, -1) + x.shape[1:]),
-                           data)
+                           fresh)
         (p, s, _), info = jax.lax.scan(minibatch_step, (p, s, active), mbs)
         info = jax.tree.map(jnp.mean, info)
         info["epochs_run"] = active.astype(jnp.float32)

@@ -54,7 +54,8 @@ from pgjax.settings import check_fields, setting
 from pgjax.types import Array, Learner, Metrics, PRNGKey, RunShape, Transition
 
 OBJECTIVES = ("clip", "kl_penalty", "a2c")
-ADVANTAGES = ("gae", "nstep")
+ADVANTAGES = ("gae", "vtrace", "nstep")
+RECOMPUTE = ("once", "epoch", "minibatch")
 POLICIES = ("mlp", "gru", "lstm")
 
 
@@ -72,8 +73,21 @@ class ActorCriticConfig(NetworkSettings):
     num_epochs: int = setting(4, "passes over each batch", low=1)
     num_minibatches: int = setting(4, "minibatches per epoch (must divide num_envs x "
                                    "num_steps)", low=1)
-    advantage: str = setting("gae", "advantage estimator", choices=ADVANTAGES)
+    advantage: str = setting("gae", "advantage estimator: gae, vtrace (r + gamma v_next - "
+                             "V with v the lambda-returns: brax.training's) or nstep",
+                             choices=ADVANTAGES)
     n_step: int = setting(5, "steps of the n-step return (advantage=nstep)", low=1)
+    advantage_segment: int | None = setting(
+        None, "steps of the segments advantages are computed over, each bootstrapping "
+        "where it ends (brax.training's unroll_length; none: the whole rollout; must "
+        "divide num_steps)", low=1)
+    advantage_recompute: str = setting(
+        "once", "when advantages and value targets are computed: once per update, at "
+        "every epoch, or in every minibatch of whole segments (brax.training's), each "
+        "time with the current critic", choices=RECOMPUTE)
+    obs_stats_first: bool = setting(False, "update the observation statistics with the "
+                                    "rollout before the update (brax.training's order) "
+                                    "rather than after it")
     optimizer: str = setting("adam", "optax optimiser (after global-norm clipping)",
                              choices=OPTIMIZERS)
     normalize_advantages: bool = setting(True, "standardise advantages per minibatch")
@@ -168,6 +182,7 @@ def actor_critic_loss(
     normalize_adv: bool = True,
     clip_value: bool = True,
     kl_coef: float | Array = 0.0,
+    fresh: Callable[[Array], tuple[Array, Array]] | None = None,
 ) -> tuple[Array, Metrics]:
     """The PPO / A2C loss on one minibatch (minimised).
 
@@ -185,12 +200,22 @@ def actor_critic_loss(
         normalize_adv: standardise the minibatch's advantages.
         clip_value: clip the value prediction around the old value (not for A2C).
         kl_coef: the adaptive KL penalty's coefficient (``"kl_penalty"``).
+        fresh: ``fresh(values) -> (adv, target)`` from the minibatch's own value
+            predictions (without gradient), replacing ``adv``, ``target`` and ``value``
+            (``advantage_recompute="minibatch"``: one pass of the critic serves both).
 
     Returns:
         ``(loss, metrics)`` with policy and value loss, entropy, approximate KL and the
         clip fraction.
     """
     dist, v = apply_fn(params, minibatch["obs"])
+    metrics = {}
+    if fresh is not None:
+        old_v = jax.lax.stop_gradient(v)
+        adv, target = fresh(old_v)
+        minibatch = dict(minibatch, adv=adv, target=target, value=old_v)
+        metrics["explained_variance"] = explained_variance(old_v.reshape(-1),
+                                                           target.reshape(-1))
     logp = dist.log_prob(minibatch["action"])
     a = normalize_advantages(minibatch["adv"]) if normalize_adv else minibatch["adv"]
     log_ratio = logp - minibatch["log_prob"]
@@ -215,7 +240,7 @@ def actor_critic_loss(
     loss = pg_loss + hparams.value_coef * v_loss - hparams.entropy_coef * entropy
     clip_frac = jnp.mean(jnp.abs(ratio - 1.0) > hparams.clip_eps)
     return loss, {"policy_loss": pg_loss, "value_loss": v_loss, "entropy": entropy,
-                  "approx_kl": approx_kl, "clip_fraction": clip_frac}
+                  "approx_kl": approx_kl, "clip_fraction": clip_frac, **metrics}
 
 
 def _obs_stats(state: ActorCriticState) -> RunningStats:
@@ -395,9 +420,77 @@ def _recurrent_values(net: RecurrentNetwork, params: Any, memory: Any, obs: Arra
     return values.reshape(t, b), next_values.reshape(t, b)
 
 
+def fresh_advantages(cfg: ActorCriticConfig, nets: ActorCriticNets, params: Any,
+                     hparams: ActorCriticHParams, obs: Array, last_obs: Array,
+                     rewards: Array, terminated: Array, truncated: Array,
+                     truncated_values: Array, segment: int | None = None,
+                     values: Array | None = None) -> tuple[Array, Array, Array]:
+    """Advantages, value targets and values ``[T, B]`` with the critic of ``params`` (no
+    gradient flows through them).
+
+    Args:
+        obs: ``[T, B, *obs_shape]`` the observations the network sees (normalised).
+        last_obs: ``[B, *obs_shape]`` the observation the last step reached.
+        rewards, terminated, truncated: ``[T, B]``.
+        truncated_values: ``[T, B]`` ``V(final_obs)``, read only where a step before the
+            last one is truncated (computed once per update: the critic at the update's
+            start); every other bootstrap uses the current critic: ``V(obs[t + 1])`` is
+            ``V(final_obs[t])`` wherever the episode goes on.
+        segment: ``batch_advantages_and_targets``' segment.
+        values: ``[T, B]`` the critic's values of ``obs`` when already computed.
+    """
+    p = jax.lax.stop_gradient(nets.value_params(params))
+    values = nets.value.apply(p, obs) if values is None else values
+    last = nets.value.apply(p, last_obs)
+    following = jnp.where(truncated[:-1], truncated_values[:-1], values[1:])
+    next_values = jnp.concatenate([following, last[None]])
+    adv, targets = batch_advantages_and_targets(
+        rewards, values, next_values, terminated, truncated, hparams.gamma,
+        hparams.gae_lambda, cfg.advantage, cfg.n_step, segment)
+    return adv, targets, values
+
+
+def truncated_values(value_fn: Callable[[Array], Array], final_obs: Array,
+                     truncated: Array) -> Array:
+    """``V(final_obs)`` ``[T, B]`` where ``truncated`` (zeros elsewhere: nothing else
+    reads them). A time limit ends at most about one episode per environment and rollout,
+    so the critic sees only up to ``B`` gathered observations; a rollout with more
+    truncations computes all ``T x B`` (``lax.cond``)."""
+    t, b = truncated.shape
+    flat_obs = final_obs.reshape((t * b,) + final_obs.shape[2:])
+    flat = truncated.reshape(-1)
+    count = jnp.sum(flat, dtype=jnp.int32)
+
+    def few(_: None) -> Array:
+        index = jnp.nonzero(flat, size=b, fill_value=0)[0]
+        found = jnp.arange(b) < count
+        values = jnp.where(found, value_fn(flat_obs[index]), 0.0)
+        return jnp.zeros((t * b,), values.dtype).at[index].add(values)
+
+    def every(_: None) -> Array:
+        return jnp.where(flat, value_fn(flat_obs), 0.0)
+
+    return jax.lax.cond(count > b, every, few, None).reshape(t, b)
+
+
+def _segment_batch(obs: Array, final_obs: Array, batch: Transition, rewards: Array,
+                   terminated: Array, next_values: Array, window: int) -> dict[str, Array]:
+    """The ``[T, B]`` batch as ``[S, W]`` segments (``S = T / W x B``) with what each
+    minibatch needs to compute its own advantages (``advantage_recompute="minibatch"``)."""
+    seq = functools.partial(_sequences, window=window)
+    return {"obs": seq(obs), "last_obs": seq(final_obs)[:, -1], "action": seq(batch.action),
+            "log_prob": seq(batch.log_prob), "reward": seq(rewards),
+            "terminated": seq(terminated), "truncated": seq(batch.truncated),
+            "truncated_value": seq(next_values)}
+
+
 def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
             num_iterations: int, state: ActorCriticState, batch: Transition, key: PRNGKey,
             hparams: ActorCriticHParams) -> tuple[ActorCriticState, Metrics]:
+    n = batch.reward.size
+    if cfg.normalize_observations and cfg.obs_stats_first:
+        state = state._replace(obs_stats=update_stats(
+            state.obs_stats, batch.obs.reshape((n,) + batch.obs.shape[2:])))
     obs = _prepare(cfg, state, batch.obs)
     final_obs = _prepare(cfg, state, batch.final_obs)
     batch = batch._replace(reward=batch.reward * hparams.reward_scale)
@@ -405,20 +498,29 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
     if cfg.scale_rewards:
         rewards, return_stats, disc_ret = scaled_rewards(state, batch, hparams.gamma,
                                                          cfg.reward_clip)
-    if isinstance(nets, RecurrentNetwork):
-        values, next_values = _recurrent_values(nets, state.params, batch.memory, obs,
-                                                final_obs)
-    else:
-        values = nets.value.apply(nets.value_params(state.params), obs)
-        next_values = nets.value.apply(nets.value_params(state.params), final_obs)
     terminated = batch.terminated
     if not cfg.bootstrap_truncated:
         terminated = terminated | batch.truncated
-    adv, targets = batch_advantages_and_targets(
-        rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
-        hparams.gae_lambda, cfg.advantage, cfg.n_step)
-    n = adv.size
+    refresh = fresh_minibatch = None
+    values: Array | None
     if isinstance(nets, RecurrentNetwork):
+        values, next_values = _recurrent_values(nets, state.params, batch.memory, obs,
+                                                final_obs)
+    elif cfg.advantage_recompute == "minibatch":
+        # every minibatch computes its own: only the time limits' bootstraps come first
+        values = None
+        next_values = truncated_values(
+            lambda o: nets.value.apply(nets.value_params(state.params), o), final_obs,
+            batch.truncated & ~terminated)
+    else:
+        values = nets.value.apply(nets.value_params(state.params), obs)
+        next_values = nets.value.apply(nets.value_params(state.params), final_obs)
+    if values is not None:
+        adv, targets = batch_advantages_and_targets(
+            rewards, values, next_values, terminated, batch.truncated, hparams.gamma,
+            hparams.gae_lambda, cfg.advantage, cfg.n_step, cfg.advantage_segment)
+    if isinstance(nets, RecurrentNetwork):
+        assert values is not None
         flat = _sequence_batch(obs, batch, adv, targets, values,
                                cfg.sequence_length or adv.shape[0])
         net = nets
@@ -426,9 +528,38 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
         def apply_fn(params: Any, inputs: tuple[Array, Any, Array]) -> tuple[Any, Array]:
             seq_obs, first, done = inputs
             return replay_sequences(net, params, first, seq_obs, done)
+    elif cfg.advantage_recompute == "minibatch":
+        flat = _segment_batch(obs, final_obs, batch, rewards, terminated, next_values,
+                              cfg.advantage_segment or batch.reward.shape[0])
+        apply_fn = nets.policy_and_value  # type: ignore[assignment]
+        ac_nets = nets
+
+        def fresh_minibatch(params: Any, mb: dict[str, Array]
+                            ) -> Callable[[Array], tuple[Array, Array]]:
+            # each minibatch is [S, W] whole segments: time-major, one column each
+            def tm(x: Array) -> Array:
+                return jnp.swapaxes(x, 0, 1)
+
+            def fresh(values: Array) -> tuple[Array, Array]:
+                a, g, _ = fresh_advantages(
+                    cfg, ac_nets, params, hparams, tm(mb["obs"]), mb["last_obs"],
+                    tm(mb["reward"]), tm(mb["terminated"]), tm(mb["truncated"]),
+                    tm(mb["truncated_value"]), values=tm(values))
+                return tm(a), tm(g)
+
+            return fresh
     else:
+        assert values is not None
         flat = _flat_batch(obs, batch, adv, targets, values)
         apply_fn = nets.policy_and_value  # type: ignore[assignment]
+        if cfg.advantage_recompute == "epoch":
+            ac_nets, truncated = nets, batch.truncated
+
+            def refresh(theta: Array, data: dict[str, Array]) -> dict[str, Array]:
+                a, g, v = fresh_advantages(cfg, ac_nets, unravel(theta), hparams, obs,
+                                           final_obs[-1], rewards, terminated, truncated,
+                                           next_values, cfg.advantage_segment)
+                return dict(data, adv=a.reshape(n), target=g.reshape(n), value=v.reshape(n))
     if cfg.squash:  # one draw per update, fixed across its epochs
         key, k_noise = jax.random.split(key)
         flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
@@ -439,8 +570,10 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
     flat_params, unravel = ravel_pytree(state.params)
 
     def loss_fn(theta: Array, mb: dict[str, Array]) -> tuple[Array, Metrics]:
-        return actor_critic_loss(unravel(theta), mb, hparams, apply_fn, cfg.objective,
-                                 cfg.normalize_advantages, cfg.clip_value, kl_coef)
+        params = unravel(theta)
+        fresh = None if fresh_minibatch is None else fresh_minibatch(params, mb)
+        return actor_critic_loss(params, mb, hparams, apply_fn, cfg.objective,
+                                 cfg.normalize_advantages, cfg.clip_value, kl_coef, fresh)
 
     stop = None
     if cfg.target_kl is not None:
@@ -448,15 +581,17 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
         stop = lambda info: info["approx_kl"] > limit  # noqa: E731
     flat_params, opt_state, metrics = sgd_epochs(
         loss_fn, flat_params, state.opt_state, _optimizer(cfg, hparams, frac), flat, key,
-        cfg.num_epochs, cfg.num_minibatches, stop)
+        cfg.num_epochs, cfg.num_minibatches, stop, refresh)
     metrics.pop("loss")
-    metrics["explained_variance"] = explained_variance(values.reshape(n), targets.reshape(n))
+    if values is not None:  # (minibatch recomputation reports the minibatches' mean)
+        metrics["explained_variance"] = explained_variance(values.reshape(n),
+                                                           targets.reshape(n))
     metrics["learning_rate"] = hparams.learning_rate * frac
     if cfg.objective == "kl_penalty":
         kl_coef = adapted_kl_coef(metrics["approx_kl"], kl_coef, hparams.kl_target)
         metrics["kl_coef"] = kl_coef
     obs_stats = state.obs_stats
-    if cfg.normalize_observations:
+    if cfg.normalize_observations and not cfg.obs_stats_first:
         obs_stats = update_stats(obs_stats, batch.obs.reshape((n,) + batch.obs.shape[2:]))
     new = ActorCriticState(unravel(flat_params), opt_state, obs_stats, return_stats,
                            disc_ret, kl_coef, state.num_updates + 1)
@@ -482,9 +617,11 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
         ValueError: for minibatches that do not divide the batch.
     """
     cfg = config
+    check_advantage_settings(cfg, shape)
     if cfg.policy != "mlp":
         return make_recurrent(spec, cfg, shape)
-    check_minibatches(cfg.num_minibatches, shape, "num_minibatches")
+    if cfg.advantage_recompute != "minibatch":
+        check_minibatches(cfg.num_minibatches, shape, "num_minibatches")
     nets = actor_critic_nets(cfg, spec)
 
     def distribution(state: ActorCriticState, obs: Any) -> Any:
@@ -503,6 +640,32 @@ def make_actor_critic(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape)
                    rollout_mode="stream", distribution=distribution, value=value_fn,
                    spec=spec, env_action=nets.env_action,
                    observation_stats=_obs_stats if cfg.normalize_observations else None)
+
+
+def check_advantage_settings(cfg: ActorCriticConfig, shape: RunShape) -> None:
+    """``ValueError`` unless ``advantage_segment`` divides the rollout and, with
+    ``advantage_recompute="minibatch"``, ``num_minibatches`` divides its segments; a
+    recurrent policy takes only ``advantage_recompute="once"``."""
+    segment = cfg.advantage_segment
+    if segment is not None and shape.num_steps % segment:
+        raise ValueError(f"advantage_segment={segment} does not divide num_steps="
+                         f"{shape.num_steps}; choose a divisor of the rollout length "
+                         "(none: the whole rollout)")
+    if cfg.advantage_recompute == "once":
+        return
+    if cfg.policy != "mlp":
+        raise ValueError(f"advantage_recompute={cfg.advantage_recompute!r} is not allowed "
+                         f"with policy={cfg.policy!r}: a recurrent policy's advantages are "
+                         "computed once per update (allowed: 'once')")
+    if cfg.advantage_recompute == "minibatch":
+        window = segment or shape.num_steps
+        count = shape.num_envs * (shape.num_steps // window)
+        if count % int(cfg.num_minibatches):
+            raise ValueError(
+                f"num_minibatches={cfg.num_minibatches} does not divide the {count} "
+                f"segments of advantage_recompute='minibatch' (num_envs x num_steps / "
+                f"advantage_segment = {shape.num_envs} x {shape.num_steps} / {window}): "
+                "each minibatch is whole segments; choose a divisor")
 
 
 def check_sequences(cfg: ActorCriticConfig, shape: RunShape) -> int:

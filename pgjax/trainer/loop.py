@@ -18,6 +18,7 @@ from pgjax.ops import all_finite, masked_mean
 from pgjax.rollout import (
     RolloutCarry,
     reset_batch,
+    reset_with_pool,
     rollout_episodes,
     rollout_stream,
     run_episodes,
@@ -55,6 +56,11 @@ class TrainConfig(EvalConfig):
                                     "whole-episode learners, 128 for streaming ones)", low=1)
     total_steps: int = setting(500_000, "budget of environment steps; the iteration count "
                                "is rounded up to whole rollouts", low=1)
+    reset_pool: int = setting(0, "fresh resets drawn ahead, in units of num_envs, and "
+                              "handed out once each where episodes end, drawn again when "
+                              "used up (streaming learners; 0: each ended environment "
+                              "resets in its step, which costs a reset of every "
+                              "environment per step under vmap)", low=0)
 
 
 @dataclass(frozen=True)
@@ -226,6 +232,15 @@ class Trainer:
             config.eval_max_steps or env.max_episode_steps or self.num_steps
         )
         self._wrapped = self.loop.rollout_env(env)
+        # the reset pool's size in states (0: none): streaming rollouts only
+        units = int(getattr(config, "reset_pool", 0) or 0)
+        stream = isinstance(self.loop, GradientLoop) and not self.loop.episode_mode
+        if units and not stream:
+            raise ValueError(f"reset_pool={units} applies to learners of continuing "
+                             "rollouts (rollout_mode 'stream': ppo, a2c, trpo, ...); this "
+                             f"one's rollouts are {learner.rollout_mode!r} (whole episodes "
+                             "from fresh resets): use reset_pool=0")
+        self.reset_pool_size = units * self.num_envs
         self.settings: dict[str, Any] = dict(settings or {})
         self.layout: DeviceLayout | None = None  # see ``on_devices``
 
@@ -241,7 +256,11 @@ class Trainer:
         """Initial carry: learner state, reset environments, iteration 0."""
         params = self.env_params if env_params is None else env_params
         k_learner, k_env, k_run = jax.random.split(key, 3)
-        rollout = reset_batch(k_env, self._wrapped, params, self.num_envs)
+        if self.reset_pool_size:
+            rollout = reset_with_pool(k_env, self._wrapped, params, self.num_envs,
+                                      self.reset_pool_size)
+        else:
+            rollout = reset_batch(k_env, self._wrapped, params, self.num_envs)
         if self.learner.initial_memory is not None:
             rollout = rollout._replace(memory=self.learner.initial_memory(self.num_envs))
         return TrainCarry(

@@ -1,0 +1,217 @@
+"""PPO's advantage settings against hand loops: segment-wise GAE and V-trace advantages,
+advantages recomputed with the current critic at every epoch or in every minibatch
+(brax.training's PPO), the normaliser's update order, and the ``brax`` preset."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from jax.flatten_util import ravel_pytree
+
+import pgjax
+from pgjax.algos.common import make_optimizer
+from pgjax.algos.ppo import actor_critic_loss, actor_critic_nets, truncated_values
+from pgjax.normalize import normalize, update_stats
+from pgjax.ops import permutations
+from pgjax.rollout import rollout_stream
+
+T, B, W = 40, 4, 4  # rollout, environments, segment
+EPOCHS, MINIBATCHES = 2, 2
+
+
+def _setup(**settings: Any) -> tuple[Any, ...]:
+    """A CartPole trainer and one real rollout of it (time limit 25, so the batch has
+    truncated steps as well as terminated ones)."""
+    trainer, hp = pgjax.make_trainer(
+        "CartPole-v1", "ppo", {"max_steps": 25}, num_envs=B, num_steps=T, total_steps=T * B,
+        num_epochs=EPOCHS, num_minibatches=MINIBATCHES, anneal_lr=False,
+        normalize_observations=True, **settings)
+    carry = trainer.init(jax.random.key(0), hp)
+    state = carry.learner_state
+
+    def act(k: Any, obs: Any) -> Any:
+        return trainer.learner.act(k, state, obs)
+
+    _, batch = rollout_stream(jax.random.key(1), trainer._wrapped, trainer.env_params, act,
+                              carry.rollout, T, trainer.learner.env_action)
+    assert bool(batch.terminated.any()) and bool(batch.truncated.any())
+    return trainer, hp, state, batch
+
+
+def _loop_advantages(r: list, v: list, boot: list, term: list, trunc: list, gamma: float,
+                     lam: float, vtrace: bool) -> tuple[list, list]:
+    """One trajectory: ``boot[t]`` is what step ``t`` bootstraps from where it is
+    truncated or last (V of the observation it reached); elsewhere ``v[t + 1]``."""
+    n = len(r)
+    adv, tgt, acc = [0.0] * n, [0.0] * n, 0.0
+    for t in reversed(range(n)):
+        cut = trunc[t] or t == n - 1
+        nxt = 0.0 if term[t] else boot[t] if cut else v[t + 1]
+        delta = r[t] + gamma * nxt - v[t]
+        acc = delta + (0.0 if term[t] or cut else gamma * lam * acc)
+        adv[t], tgt[t] = acc, acc + v[t]
+    if vtrace:
+        for t in range(n):
+            cut = trunc[t] or t == n - 1
+            nxt = 0.0 if term[t] else boot[t] if cut else tgt[t + 1]
+            adv[t] = r[t] + gamma * nxt - v[t]
+    return adv, tgt
+
+
+def _hand_update(trainer: Any, hp: Any, state: Any, batch: Any, mode: str,
+                 vtrace: bool) -> Any:
+    """PPO's update written out: the permutation of each epoch, then for every minibatch
+    the advantages from the current critic (``mode="minibatch"``: of its own segments) or
+    for every epoch those of the whole rollout (``"epoch"``), then Adam on the loss."""
+    settings = trainer.settings
+    nets = actor_critic_nets(pgjax.get_algo("ppo").config.__class__(**{
+        k: settings[k] for k in ("hidden_sizes", "activation", "kernel_init")}),
+        trainer.learner.spec)
+    obs = normalize(state.obs_stats, batch.obs, settings["obs_clip"])
+    final = normalize(state.obs_stats, batch.final_obs, settings["obs_clip"])
+    reward = np.asarray(batch.reward * hp.reward_scale)
+    term, trunc = np.asarray(batch.terminated), np.asarray(batch.truncated)
+    gamma, lam = float(hp.gamma), float(hp.gae_lambda)
+    stale = np.asarray(nets.value.apply(state.params["value"], final))  # update's start
+    theta, unravel = ravel_pytree(state.params)
+    opt = make_optimizer("adam", hp.learning_rate, hp.max_grad_norm)
+    opt_state = state.opt_state
+    window = W if mode == "minibatch" else T
+    # segments, window-major then environment: (w, e) -> steps w*window .. of env e
+    segs = [(w, e) for w in range(T // window) for e in range(B)]
+
+    def segment(params: Any, w: int, e: int) -> tuple[list, list, list]:
+        steps = list(range(w * window, (w + 1) * window))
+        v = np.asarray(nets.value.apply(params["value"], obs[steps[0]:steps[-1] + 1, e]))
+        last = float(nets.value.apply(params["value"], final[steps[-1], e]))
+        boot = [last if t == steps[-1] else float(stale[t, e]) for t in steps]
+        a, g = _loop_advantages([float(reward[t, e]) for t in steps], v.tolist(), boot,
+                                [bool(term[t, e]) for t in steps],
+                                [bool(trunc[t, e]) for t in steps], gamma, lam, vtrace)
+        return a, g, v.tolist()
+
+    def step(theta: Any, opt_state: Any, mb: dict) -> tuple[Any, Any]:
+        def loss(th: Any) -> Any:
+            return actor_critic_loss(unravel(th), mb, hp, nets.policy_and_value, "clip",
+                                     True, bool(settings["clip_value"]))[0]
+
+        updates, opt_state = opt.update(jax.grad(loss)(theta), opt_state, theta)
+        return optax.apply_updates(theta, updates), opt_state
+
+    for perm in np.asarray(permutations(jax.random.key(2), EPOCHS, len(segs) if mode ==
+                                        "minibatch" else T * B)):
+        if mode == "epoch":  # the whole rollout's advantages, rows t-major
+            params = unravel(theta)
+            adv, tgt, val = np.zeros((T, B)), np.zeros((T, B)), np.zeros((T, B))
+            for e in range(B):
+                adv[:, e], tgt[:, e], val[:, e] = segment(params, 0, e)
+            rows = {"obs": obs.reshape(T * B, -1), "action": batch.action.reshape(-1),
+                    "log_prob": batch.log_prob.reshape(-1), "adv": adv.reshape(-1),
+                    "target": tgt.reshape(-1), "value": val.reshape(-1)}
+        for m in range(MINIBATCHES):
+            idx = perm[m * len(perm) // MINIBATCHES:(m + 1) * len(perm) // MINIBATCHES]
+            if mode == "epoch":
+                mb = {k: jnp.asarray(x)[idx] for k, x in rows.items()}
+            else:
+                params = unravel(theta)
+                parts = [segment(params, *segs[i]) for i in idx]
+
+                def pick(x: Any, idx: Any = idx) -> Any:
+                    return jnp.stack([x[w * W:(w + 1) * W, e] for w, e in
+                                      (segs[i] for i in idx)])
+
+                mb = {"obs": pick(obs), "action": pick(batch.action),
+                      "log_prob": pick(batch.log_prob),
+                      "adv": jnp.asarray([p[0] for p in parts]),
+                      "target": jnp.asarray([p[1] for p in parts]),
+                      "value": jnp.asarray([p[2] for p in parts])}
+            theta, opt_state = step(theta, opt_state, mb)
+    return unravel(theta)
+
+
+@pytest.mark.parametrize(("mode", "advantage"), [("minibatch", "vtrace"), ("epoch", "gae")])
+def test_recomputed_advantages_equal_a_hand_loop(mode: str, advantage: str) -> None:
+    settings = {"advantage_recompute": mode, "advantage": advantage}
+    if mode == "minibatch":
+        settings["advantage_segment"] = W
+    trainer, hp, state, batch = _setup(**settings)
+    new, _ = jax.jit(trainer.learner.update)(state, batch, jax.random.key(2), hp)
+    expected = _hand_update(trainer, hp, state, batch, mode, advantage == "vtrace")
+    for got, want in zip(jax.tree.leaves(new.params), jax.tree.leaves(expected),
+                         strict=True):
+        np.testing.assert_allclose(got, want, atol=2e-5, rtol=1e-4)
+    # and recomputing differs from computing once (the critic moves within the update)
+    once, hp1, state1, batch1 = _setup(advantage=advantage)
+    base, _ = jax.jit(once.learner.update)(state1, batch1, jax.random.key(2), hp1)
+    assert not np.allclose(ravel_pytree(base.params)[0], ravel_pytree(new.params)[0])
+
+
+def test_obs_stats_first_normalises_the_batch_with_its_own_statistics() -> None:
+    trainer, hp, state, batch = _setup(obs_stats_first=True)
+    after, hp2, _, _ = _setup()
+    new, _ = jax.jit(trainer.learner.update)(state, batch, jax.random.key(2), hp)
+    # the same update as the default order given statistics that already hold the batch
+    stats = update_stats(state.obs_stats, batch.obs.reshape(T * B, -1))
+    ref, _ = jax.jit(after.learner.update)(state._replace(obs_stats=stats), batch,
+                                           jax.random.key(2), hp2)
+    np.testing.assert_allclose(ravel_pytree(new.params)[0], ravel_pytree(ref.params)[0],
+                               atol=1e-5, rtol=1e-4)
+    np.testing.assert_allclose(new.obs_stats.mean, stats.mean, atol=1e-6)
+    default, _ = jax.jit(after.learner.update)(state, batch, jax.random.key(2), hp2)
+    np.testing.assert_allclose(default.obs_stats.mean, stats.mean, atol=1e-6)
+    assert not np.allclose(ravel_pytree(new.params)[0], ravel_pytree(default.params)[0])
+
+
+def test_brax_preset_sets_brax_trainings_semantics_and_yields_to_settings() -> None:
+    trainer, _ = pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=4,
+                                    total_steps=4 * 80)
+    s = trainer.settings
+    assert (s["advantage"], s["advantage_recompute"], s["advantage_segment"]) == (
+        "vtrace", "minibatch", 5)
+    assert s["obs_stats_first"] and s["normalize_observations"] and not s["clip_value"]
+    assert list(s["hidden_sizes"]) == [32] * 4 and list(s["value_hidden_sizes"]) == [256] * 5
+    assert (s["num_steps"], s["num_minibatches"], s["gamma"]) == (80, 32, 0.97)
+    mine, _ = pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=4,
+                                 num_steps=40, advantage_segment=10, num_minibatches=4,
+                                 total_steps=160)
+    assert (mine.settings["num_steps"], mine.settings["advantage_segment"]) == (40, 10)
+
+
+def test_advantage_settings_bad_input_fails_before_compiling() -> None:
+    base = {"num_envs": 4, "num_steps": 8, "total_steps": 32}
+    with pytest.raises(ValueError, match="advantage_segment=3 does not divide num_steps=8"):
+        pgjax.make_trainer("CartPole-v1", "ppo", advantage_segment=3, **base)
+    with pytest.raises(ValueError, match="num_minibatches=3 does not divide the 8 segments"):
+        pgjax.make_trainer("CartPole-v1", "ppo", advantage_segment=4, num_minibatches=3,
+                           advantage_recompute="minibatch", **base)
+    with pytest.raises(ValueError, match="advantage_recompute='epoch' is not allowed with "
+                       "policy='gru'"):
+        pgjax.make_trainer("CartPole-v1", "ppo", policy="gru", advantage_recompute="epoch",
+                           num_minibatches=1, **base)
+    with pytest.raises(ValueError, match="advantage_recompute"):
+        pgjax.make_trainer("CartPole-v1", "ppo", advantage_recompute="sometimes", **base)
+    with pytest.raises(ValueError, match="preset"):
+        pgjax.make_trainer("CartPole-v1", "ppo", preset="brx", **base)
+    with pytest.raises(ValueError, match="preset='brax' is not allowed for reinforce.*ppo"):
+        pgjax.make_trainer("CartPole-v1", "reinforce", preset="brax", **base)
+
+
+@pytest.mark.parametrize("rate", [0.05, 0.6])
+def test_truncated_values_gathers_the_time_limits_or_computes_all(rate: float) -> None:
+    """Few truncations (at most one per environment on average): the critic sees only
+    those; many: all of them; either way V(final_obs) wherever a step is truncated."""
+    k1, k2 = jax.random.split(jax.random.key(5))
+    final = jax.random.normal(k1, (10, 6, 3))
+    trunc = jax.random.uniform(k2, (10, 6)) < rate
+    assert (int(trunc.sum()) > 6) == (rate > 0.5)
+
+    def value_fn(o: Any) -> Any:
+        return jnp.sum(o**2, axis=-1) + 1.0
+
+    got = jax.jit(lambda f, t: truncated_values(value_fn, f, t))(final, trunc)
+    np.testing.assert_allclose(got, jnp.where(trunc, value_fn(final), 0.0), rtol=1e-6)
