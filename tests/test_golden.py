@@ -29,10 +29,12 @@ def _library_summary_kept(got: np.ndarray, want: np.ndarray) -> bool:
         old["status"], old["iterations"], old["eval_mean_return"], old["eval_per_run"])
 
 
-# Settings added after the recording (issue 22's recurrent policies), with their defaults.
+# Settings added after the recording (issue 22's recurrent policies, issue 23's advantage
+# settings and reset pool), with their defaults.
 NEW_SETTINGS = {"policy": "mlp", "memory_size": 128, "head_sizes": [],
                 "sequence_length": None, "torso": "mlp", "conv_channels": None,
-                "conv_kernels": None, "conv_strides": None}
+                "conv_kernels": None, "conv_strides": None, "advantage_segment": None,
+                "advantage_recompute": "once", "obs_stats_first": False, "reset_pool": 0}
 
 
 def _grew(new: object, old: object) -> bool:
