@@ -62,11 +62,12 @@ def reset_with_pool(key: PRNGKey, env: Environment, env_params: Any, num_envs: i
                     pool_size: int) -> RolloutCarry:
     """``num_envs`` reset environments and a pool of ``pool_size`` more fresh resets, all
     drawn in one batched reset (one reset in the compiled program, not two)."""
-    if not isinstance(env, AutoReset):
-        raise ValueError(f"a reset pool needs AutoReset at the top of the stack "
+    below = env.below_autoreset()
+    if below is None:
+        raise ValueError(f"a reset pool needs an automatic reset at the top of the stack "
                          f"(training_env); got {env!r}")
     k_draw, k_next = jax.random.split(key)
-    states, ts = jax.vmap(env.env.reset, in_axes=(0, None))(
+    states, ts = jax.vmap(below.reset, in_axes=(0, None))(
         jax.random.split(k_draw, num_envs + pool_size), env_params)
 
     def head(x: Array) -> Array:
@@ -87,7 +88,7 @@ def _batch_select(done: Array, on_true: Any, on_false: Any) -> Any:
         on_true, on_false)
 
 
-def reset_from_pool(env: AutoReset, env_params: Any, pool: ResetPool, state: Any, ts: Any
+def reset_from_pool(env: Environment, env_params: Any, pool: ResetPool, state: Any, ts: Any
                     ) -> tuple[Any, Any, ResetPool]:
     """Continue the ``B`` environments whose step ended an episode from the pool's next
     unused states, in order of the environment index (``AutoReset`` does the same with a
@@ -155,9 +156,10 @@ def _step_fn(env: Environment, env_params: Any, act_fn: ActFn, episode_mode: boo
         if pool is None:
             env_state, ts = jax.vmap(env.step, in_axes=(0, 0, 0, None, 0))(
                 step_keys, c.env_state, to_env, env_params, predrawn)
-        else:  # the step below AutoReset, then the ended ones from the pool
-            assert isinstance(env, AutoReset)
-            env_state, ts = jax.vmap(env.env.step, in_axes=(0, 0, 0, None, 0))(
+        else:  # the step below the automatic reset, then the ended ones from the pool
+            below = env.below_autoreset()
+            assert below is not None
+            env_state, ts = jax.vmap(below.step, in_axes=(0, 0, 0, None, 0))(
                 step_keys, c.env_state, to_env, env_params, predrawn)
             env_state, ts, pool = reset_from_pool(env, env_params, pool, env_state, ts)
         info = dict(ts.info)
@@ -197,7 +199,7 @@ def _step_inputs(key: PRNGKey, env: Environment, env_params: Any, carry: Rollout
     act_keys, env_keys = keys[:, 0], keys[:, 1:]
     predrawn = None
     if predraw:  # with a pool, the resets come from it: only what is below draws ahead
-        below = env.env if carry.pool is not None and isinstance(env, AutoReset) else env
+        below = (env.below_autoreset() if carry.pool is not None else None) or env
         env_keys, predrawn = below.predraw(env_keys, env_params)
     return (act_keys, env_keys, predrawn), jnp.ones((num_envs,), bool)
 

@@ -215,3 +215,47 @@ def test_truncated_values_gathers_the_time_limits_or_computes_all(rate: float) -
 
     got = jax.jit(lambda f, t: truncated_values(value_fn, f, t))(final, trunc)
     np.testing.assert_allclose(got, jnp.where(trunc, value_fn(final), 0.0), rtol=1e-6)
+
+
+def test_sgd_epochs_refreshes_the_data_at_every_epoch_with_its_index() -> None:
+    """``refresh_fn`` sees each epoch's index before its shuffle: a loss that reports the
+    refreshed column averages the indices 0..E-1, and every minibatch sees its epoch's."""
+    from pgjax.algos.common import sgd_epochs
+
+    data = {"x": jnp.zeros((8,)), "epoch": jnp.zeros((8,))}
+
+    def refresh(params: Any, d: dict, epoch: Any) -> dict:
+        return dict(d, epoch=jnp.full((8,), epoch, jnp.float32))
+
+    def loss(params: Any, mb: dict) -> Any:
+        spread = jnp.max(mb["epoch"]) - jnp.min(mb["epoch"])
+        return jnp.sum(params * 0.0), {"epoch": jnp.mean(mb["epoch"]), "spread": spread}
+
+    opt = optax.sgd(0.1)
+    params = jnp.ones(())
+    _, _, m = sgd_epochs(loss, params, opt.init(params), opt, data, jax.random.key(0), 3, 2,
+                         refresh_fn=refresh)
+    assert float(m["epoch"]) == 1.0 and float(m["spread"]) == 0.0
+
+
+def test_noise_per_epoch_draws_the_entropy_noise_again_at_every_epoch() -> None:
+    """A squashed policy on Pendulum: drawing the entropy estimate's noise per epoch
+    changes the update's entropy estimate and its parameters (ignoring the setting would
+    give the same bits)."""
+    def update(epochs: int, per_epoch: bool) -> Any:
+        trainer, hp = pgjax.make_trainer(
+            "Pendulum-v1", "ppo", num_envs=4, num_steps=8, total_steps=32, squash=True,
+            num_epochs=epochs, num_minibatches=2, noise_per_epoch=per_epoch,
+            entropy_coef=0.01)  # (Pendulum's default is 0)
+        carry = trainer.init(jax.random.key(0), hp)
+        state = carry.learner_state
+        _, batch = rollout_stream(
+            jax.random.key(1), trainer._wrapped, trainer.env_params,
+            lambda k, o: trainer.learner.act(k, state, o), carry.rollout, 8,
+            trainer.learner.env_action)
+        new, metrics = jax.jit(trainer.learner.update)(state, batch, jax.random.key(2), hp)
+        return ravel_pytree(new.params)[0], metrics["entropy"]
+
+    fixed, per = update(2, False), update(2, True)
+    assert not np.array_equal(fixed[0], per[0])
+    assert float(fixed[1]) != float(per[1]) and np.isfinite(float(per[1]))

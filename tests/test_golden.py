@@ -34,7 +34,8 @@ def _library_summary_kept(got: np.ndarray, want: np.ndarray) -> bool:
 NEW_SETTINGS = {"policy": "mlp", "memory_size": 128, "head_sizes": [],
                 "sequence_length": None, "torso": "mlp", "conv_channels": None,
                 "conv_kernels": None, "conv_strides": None, "advantage_segment": None,
-                "advantage_recompute": "once", "obs_stats_first": False, "reset_pool": 0}
+                "advantage_recompute": "once", "obs_stats_first": False, "noise_per_epoch": False,
+                "reset_pool": 0}
 
 
 def _grew(new: object, old: object) -> bool:

@@ -112,3 +112,14 @@ def test_trainer_draws_the_pool_and_refuses_it_for_whole_episodes() -> None:
                            total_steps=2000)
     with pytest.raises(ValueError, match="reset_pool"):
         pgjax.make_trainer("CartPole-v1", "ppo", reset_pool=-1)
+
+
+def test_brax_tasks_default_to_a_pool_for_continuing_rollouts_only() -> None:
+    from pgjax.algos import env_defaults
+
+    for task in ("brax/hopper", "brax/inverted_pendulum", "brax/ant"):
+        for name in ("ppo", "a2c", "trpo"):
+            assert env_defaults(pgjax.get_algo(name), task)["reset_pool"] == 1
+        assert "reset_pool" not in env_defaults(pgjax.get_algo("reinforce"), task)
+    assert env_defaults(pgjax.get_algo("ars_v2t"), "brax/hopper") == {"reward_shift": 1.0}
+    assert "reset_pool" not in env_defaults(pgjax.get_algo("ppo"), "CartPole-v1")

@@ -34,6 +34,7 @@ from pgjax.algos.trpo import (
     fisher_vector_product,
     make_trpo,
 )
+from pgjax.envs.brax import BRAX_ENVS
 from pgjax.envs.core import EnvSpec
 from pgjax.envs.registry import close_match, unknown_name
 from pgjax.settings import SettingInfo, settings_of
@@ -129,6 +130,7 @@ _PENDULUM_ARS = {"policy": "mlp", "hidden_sizes": (32,), "num_directions": 16,
 _PENDULUM_LINEAR_ARS = {"episodes_per_candidate": 4, "common_random_numbers": True,
                         "step_size": 0.05, "noise_std": 0.1, "num_generations": 200}
 _RANDOM_SEARCH = ("brs", "ars_v1", "ars_v1t", "ars_v2", "ars_v2t")
+_STREAMING = ("ppo", "ppo_kl", "a2c", "trpo", "npg", "actor_critic")
 
 # Defaults that depend on the environment: applied to any gradient learner that declares
 # the setting (gradient-free methods take only their own entries), before the user's
@@ -169,9 +171,14 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
                     # benchmarks/random_search.py reaches about -880 to -950
                     **{name: _PENDULUM_LINEAR_ARS for name in ("ars_v1", "ars_v1t", "ars_v2")},
                     "brs": {**_PENDULUM_LINEAR_ARS, "step_size": 3e-4, "noise_std": 0.3}},
-    # ARS's reward shift removes the survival bonus while training (Mania et al.'s code)
-    **{f"brax/{task}": {name: {"reward_shift": 1.0} for name in _RANDOM_SEARCH}
-       for task in ("hopper", "walker2d", "ant")},
+    # On brax's tasks the learners of continuing rollouts take their fresh resets from a
+    # pool (a physics init per ended episode, not one per environment and step: the
+    # hopper rollout about 20% faster); ARS's reward shift removes the survival bonus
+    # while training (Mania et al.'s code)
+    **{f"brax/{task}": {
+        **{name: {"reset_pool": 1} for name in _STREAMING},
+        **({name: {"reward_shift": 1.0} for name in _RANDOM_SEARCH}
+           if task in ("hopper", "walker2d", "ant") else {})} for task in BRAX_ENVS},
 }
 
 
@@ -191,7 +198,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True,
         "min_std": 1e-3, "advantage": "vtrace", "advantage_segment": 5,
         "advantage_recompute": "minibatch", "normalize_observations": True,
-        "obs_stats_first": True, "obs_clip": 1e6, "normalize_advantages": True,
+        "obs_stats_first": True, "noise_per_epoch": True, "obs_clip": 1e6,
+        "normalize_advantages": True,
         "clip_value": False, "anneal_lr": False, "clip_eps": 0.3, "gae_lambda": 0.95,
         "value_coef": 0.5, "max_grad_norm": 1e9, "num_epochs": 4, "num_minibatches": 32,
         "num_steps": 80, "gamma": 0.97, "learning_rate": 3e-4, "entropy_coef": 1e-2,

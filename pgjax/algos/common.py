@@ -69,7 +69,7 @@ def sgd_epochs(
     num_epochs: int,
     num_minibatches: int,
     stop_fn: Callable[[Metrics], Array] | None = None,
-    refresh_fn: Callable[[Any, Any], Any] | None = None,
+    refresh_fn: Callable[[Any, Any, Array], Any] | None = None,
 ) -> tuple[Any, Any, Metrics]:
     """Epochs of shuffled minibatch gradient steps on ``loss_fn``.
 
@@ -88,9 +88,9 @@ def sgd_epochs(
         num_epochs, num_minibatches: static; ``num_minibatches`` must divide ``N``.
         stop_fn: optional ``stop_fn(epoch_metrics) -> bool``; once true after an epoch,
             the later epochs leave the parameters unchanged (target-KL early stop).
-        refresh_fn: optional ``refresh_fn(params, data) -> data`` applied at the start of
-            every epoch, before the shuffle (advantages recomputed with the current
-            critic).
+        refresh_fn: optional ``refresh_fn(params, data, epoch) -> data`` applied at the
+            start of every epoch (its index ``[]`` int32), before the shuffle (advantages
+            recomputed with the current critic, noise drawn for each epoch).
 
     Returns:
         ``(params, opt_state, metrics)``: the metrics of ``loss_fn`` plus ``loss`` and
@@ -114,10 +114,11 @@ def sgd_epochs(
         info = dict(info, loss=loss, grad_norm=global_norm(grads))
         return (p, s, active), info
 
-    def epoch(carry: tuple[Any, Any, Array], perm: Array
+    def epoch(carry: tuple[Any, Any, Array], xs: tuple[Array, Array]
               ) -> tuple[tuple[Any, Any, Array], Metrics]:
         p, s, active = carry
-        fresh = data if refresh_fn is None else refresh_fn(p, data)
+        perm, index = xs
+        fresh = data if refresh_fn is None else refresh_fn(p, data, index)
         mbs = jax.tree.map(lambda x: x[perm].reshape((num_minibatches, -1) + x.shape[1:]),
                            fresh)
         (p, s, _), info = jax.lax.scan(minibatch_step, (p, s, active), mbs)
@@ -128,7 +129,8 @@ def sgd_epochs(
         return (p, s, active), info
 
     (params, opt_state, _), infos = jax.lax.scan(
-        epoch, (params, opt_state, jnp.asarray(True)), permutations(key, num_epochs, n)
+        epoch, (params, opt_state, jnp.asarray(True)),
+        (permutations(key, num_epochs, n), jnp.arange(num_epochs, dtype=jnp.int32))
     )
     ran = infos.pop("epochs_run")
     metrics = jax.tree.map(lambda x: jnp.sum(x * ran) / jnp.maximum(jnp.sum(ran), 1.0), infos)

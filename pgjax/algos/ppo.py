@@ -88,6 +88,9 @@ class ActorCriticConfig(NetworkSettings):
     obs_stats_first: bool = setting(False, "update the observation statistics with the "
                                     "rollout before the update (brax.training's order) "
                                     "rather than after it")
+    noise_per_epoch: bool = setting(False, "draw the squashed Gaussian's entropy-estimate "
+                                    "noise again at every epoch (brax.training draws it "
+                                    "per minibatch) rather than once per update")
     optimizer: str = setting("adam", "optax optimiser (after global-norm clipping)",
                              choices=OPTIMIZERS)
     normalize_advantages: bool = setting(True, "standardise advantages per minibatch")
@@ -555,12 +558,22 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
         if cfg.advantage_recompute == "epoch":
             ac_nets, truncated = nets, batch.truncated
 
-            def refresh(theta: Array, data: dict[str, Array]) -> dict[str, Array]:
+            def refresh(theta: Array, data: dict[str, Array], epoch: Array
+                        ) -> dict[str, Array]:
                 a, g, v = fresh_advantages(cfg, ac_nets, unravel(theta), hparams, obs,
                                            final_obs[-1], rewards, terminated, truncated,
                                            next_values, cfg.advantage_segment)
                 return dict(data, adv=a.reshape(n), target=g.reshape(n), value=v.reshape(n))
-    if cfg.squash:  # one draw per update, fixed across its epochs
+    if cfg.squash and cfg.noise_per_epoch:  # a draw per epoch, picked at its start
+        key, k_noise = jax.random.split(key)
+        flat["noise"] = jax.random.normal(k_noise, (cfg.num_epochs,) + flat["action"].shape)
+        inner = refresh
+
+        def refresh(theta: Array, data: dict[str, Array], epoch: Array
+                    ) -> dict[str, Array]:
+            data = dict(data, noise=data["noise"][epoch])
+            return data if inner is None else inner(theta, data, epoch)
+    elif cfg.squash:  # one draw per update, fixed across its epochs
         key, k_noise = jax.random.split(key)
         flat["noise"] = jax.random.normal(k_noise, flat["action"].shape)
     frac = jnp.ones(())

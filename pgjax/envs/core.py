@@ -119,6 +119,14 @@ class Environment:
         """
         return keys, None
 
+    def below_autoreset(self) -> Environment | None:
+        """The environment under this one's automatic reset, when this environment is an
+        automatic reset whose resets a rollout may hand out itself (``reset_pool``: the
+        rollout steps what this returns and continues ended episodes from its pool, with
+        the same fresh-reset semantics); ``None`` (the default): it is not. Wrappers do not
+        forward it: a wrapper above the automatic reset has steps of its own."""
+        return None
+
     def reset_env(self, key: PRNGKey, params: Any) -> tuple[Any, TimeStep]:
         raise NotImplementedError
 

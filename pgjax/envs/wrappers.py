@@ -157,6 +157,9 @@ class AutoReset(Wrapper):
         k_step, k_reset = jax.random.split(key)
         return k_step, k_reset
 
+    def below_autoreset(self) -> Environment:
+        return self.env
+
     def predraw(self, keys: PRNGKey, params: Any) -> tuple[PRNGKey, Any]:
         flat = keys.reshape(-1)
         one = jax.eval_shape(lambda k: self.env.reset(k, params), flat[0])
