@@ -660,44 +660,43 @@ def check_advantage_settings(cfg: ActorCriticConfig, shape: RunShape) -> None:
     ``advantage_recompute="minibatch"``, ``num_minibatches`` divides its segments; a
     recurrent policy takes only ``advantage_recompute="once"``."""
     segment = cfg.advantage_segment
-    if segment is not None and shape.num_steps % segment:
-        raise ValueError(f"advantage_segment={segment} does not divide num_steps="
-                         f"{shape.num_steps}; choose a divisor of the rollout length "
-                         "(none: the whole rollout)")
     if cfg.advantage_recompute == "once":
+        check_windows("advantage_segment", segment, shape, None, "")
         return
     if cfg.policy != "mlp":
         raise ValueError(f"advantage_recompute={cfg.advantage_recompute!r} is not allowed "
                          f"with policy={cfg.policy!r}: a recurrent policy's advantages are "
                          "computed once per update (allowed: 'once')")
-    if cfg.advantage_recompute == "minibatch":
-        window = segment or shape.num_steps
-        count = shape.num_envs * (shape.num_steps // window)
-        if count % int(cfg.num_minibatches):
-            raise ValueError(
-                f"num_minibatches={cfg.num_minibatches} does not divide the {count} "
-                f"segments of advantage_recompute='minibatch' (num_envs x num_steps / "
-                f"advantage_segment = {shape.num_envs} x {shape.num_steps} / {window}): "
-                "each minibatch is whole segments; choose a divisor")
+    check_windows("advantage_segment", segment, shape,
+                  cfg.num_minibatches if cfg.advantage_recompute == "minibatch" else None,
+                  "segments of advantage_recompute='minibatch'")
+
+
+def check_windows(name: str, value: int | None, shape: RunShape,
+                  num_minibatches: int | None, what: str) -> int:
+    """The window ``W`` a setting cuts each environment's rollout into (``None``: the whole
+    rollout); ``ValueError`` unless it divides ``num_steps`` and, when minibatches are
+    sets of whole windows (``num_minibatches`` given), they divide the
+    ``num_envs x num_steps / W`` windows."""
+    window = int(value or shape.num_steps)
+    if shape.num_steps % window:
+        raise ValueError(f"{name}={value} does not divide num_steps={shape.num_steps}; "
+                         "choose a divisor of the rollout length (none: the whole rollout)")
+    count = shape.num_envs * (shape.num_steps // window)
+    if num_minibatches is not None and count % int(num_minibatches):
+        raise ValueError(
+            f"num_minibatches={num_minibatches} does not divide the {count} {what} "
+            f"(num_envs x num_steps / {name} = {shape.num_envs} x {shape.num_steps} / "
+            f"{window}): minibatches are whole windows of environments; choose a divisor")
+    return window
 
 
 def check_sequences(cfg: ActorCriticConfig, shape: RunShape) -> int:
     """The sequence length ``W`` of a recurrent update; ``ValueError`` unless it divides
     the rollout and ``num_minibatches`` divides the ``num_envs x num_steps / W``
     sequences (a minibatch is a set of whole sequences, never shuffled steps)."""
-    window = int(cfg.sequence_length or shape.num_steps)
-    if shape.num_steps % window:
-        raise ValueError(f"sequence_length={cfg.sequence_length} does not divide "
-                         f"num_steps={shape.num_steps}; choose a divisor of the rollout "
-                         "length (none: the whole rollout)")
-    count = shape.num_envs * (shape.num_steps // window)
-    if count % int(cfg.num_minibatches):
-        raise ValueError(
-            f"num_minibatches={cfg.num_minibatches} does not divide the {count} sequences "
-            f"of a recurrent update (num_envs x num_steps / sequence_length = "
-            f"{shape.num_envs} x {shape.num_steps} / {window}): minibatches are whole "
-            "sequences of environments; choose a divisor")
-    return window
+    return check_windows("sequence_length", cfg.sequence_length, shape,
+                         cfg.num_minibatches, "sequences of a recurrent update")
 
 
 def make_recurrent(spec: EnvSpec, config: ActorCriticConfig, shape: RunShape) -> Learner:
