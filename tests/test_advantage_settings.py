@@ -259,3 +259,80 @@ def test_noise_per_epoch_draws_the_entropy_noise_again_at_every_epoch() -> None:
     fixed, per = update(2, False), update(2, True)
     assert not np.array_equal(fixed[0], per[0])
     assert float(fixed[1]) != float(per[1]) and np.isfinite(float(per[1]))
+
+
+def test_brax_preset_loss_and_gradient_equal_brax_trainings() -> None:
+    """One minibatch of 16 segments of 5 steps (with terminations) through pgjax's loss
+    under the ``brax`` preset and through brax.training's own ``compute_ppo_loss``, with
+    the same parameters (flax's ``Dense_i`` are brax's ``hidden_i``), observation
+    statistics and entropy noise: the same loss and gradients, to float32 rounding."""
+    losses = pytest.importorskip("brax.training.agents.ppo.losses")
+    from brax.training import types
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as brax_networks
+
+    from pgjax.algos.ppo import fresh_advantages
+
+    d, size, w, s = 1, 3, 5, 16
+    trainer, hp = pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=4,
+                                     total_steps=320)
+    cfg = pgjax.get_algo("ppo").config.__class__(**{k: trainer.settings[k] for k in (
+        "hidden_sizes", "value_hidden_sizes", "activation", "kernel_init", "policy_std",
+        "squash", "min_std", "advantage")})
+    nets = actor_critic_nets(cfg, trainer.learner.spec)
+    params = trainer.learner.init(jax.random.key(0), hp).params
+
+    def to_brax(p: Any) -> Any:
+        return {"params": {k.replace("Dense_", "hidden_"): v for k, v in p["params"].items()}}
+
+    def brax_params(p: Any) -> Any:
+        return losses.PPONetworkParams(policy=to_brax(p["policy"]["net"]),
+                                       value=to_brax(p["value"]))
+
+    network = brax_networks.make_ppo_networks(
+        size, d, preprocess_observations_fn=running_statistics.normalize)
+    stats = running_statistics.init_state(specs.Array((size,), jnp.dtype("float32")))
+    k = jax.random.split(jax.random.key(1), 7)
+    obs, nxt = (jax.random.normal(x, (s, w, size)) for x in k[:2])
+    raw = jax.random.normal(k[2], (s, w, d))
+    behaviour = jax.random.normal(k[3], (s, w)) * 0.1 - 1.0
+    reward = jax.random.normal(k[4], (s, w))
+    done = jax.random.uniform(k[5], (s, w)) < 0.1
+    assert bool(done.any())
+    data = types.Transition(
+        observation=obs, action=jnp.tanh(raw), reward=reward,
+        discount=1.0 - done.astype(jnp.float32), next_observation=nxt,
+        extras={"state_extras": {"truncation": jnp.zeros((s, w))},
+                "policy_extras": {"raw_action": raw, "log_prob": behaviour,
+                                  "distribution_params": jnp.zeros((s, w, 2 * d))}})
+
+    def brax_loss(p: Any) -> Any:
+        return losses.compute_ppo_loss(
+            p, stats, data, k[6], network, entropy_cost=hp.entropy_coef,
+            discounting=hp.gamma, reward_scaling=hp.reward_scale, gae_lambda=hp.gae_lambda,
+            clipping_epsilon=hp.clip_eps, normalize_advantage=True)[0]
+
+    # brax samples the entropy's noise time-major from the loss key
+    mb = {"obs": obs, "action": raw, "log_prob": behaviour,
+          "noise": jnp.swapaxes(jax.random.normal(k[6], (w, s, d)), 0, 1)}
+
+    def pgjax_loss(p: Any) -> Any:
+        def tm(x: Any) -> Any:
+            return jnp.swapaxes(x, 0, 1)
+
+        def fresh(values: Any) -> Any:
+            a, g, _ = fresh_advantages(cfg, nets, p, hp, tm(obs), nxt[:, -1],
+                                       tm(reward * hp.reward_scale), tm(done),
+                                       tm(jnp.zeros_like(done)), tm(jnp.zeros((s, w))),
+                                       values=tm(values))
+            return tm(a), tm(g)
+
+        return actor_critic_loss(p, mb, hp, nets.policy_and_value, "clip", True, False,
+                                 0.0, fresh)[0]
+
+    want, want_grad = jax.value_and_grad(brax_loss)(brax_params(params))
+    got, got_grad = jax.value_and_grad(pgjax_loss)(params)
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(brax_params(got_grad)), jax.tree.leaves(want_grad),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * float(jnp.max(jnp.abs(b))))
