@@ -36,15 +36,20 @@ def parse_args(
     return parser.parse_args()
 
 
+def compile_timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    """AOT-compile ``jax.jit(fn)`` for ``args``: ``(compiled, compile_s)``."""
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
 def compile_and_run(fn: Callable[..., Any], *args: Any) -> tuple[Any, float, float]:
     """AOT-compile ``jax.jit(fn)`` for ``args``, then run it once.
 
     Returns:
         ``(output, compile_s, run_s)``.
     """
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
+    compiled, compile_s = compile_timed(fn, *args)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     return out, compile_s, time.perf_counter() - t1
@@ -123,9 +128,7 @@ def time_compiled(fn: Callable[..., Any], *args: Any, repeats: int = 5
     Returns:
         ``(compile_s, median wall seconds of a call)``.
     """
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
+    compiled, compile_s = compile_timed(fn, *args)
     jax.block_until_ready(compiled(*args))
     walls = []
     for _ in range(repeats):

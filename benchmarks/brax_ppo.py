@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import parse_args, write_rows  # noqa: E402
+from _common import compile_timed, parse_args, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
 
@@ -137,12 +137,6 @@ def pgjax_settings(cfg: dict) -> dict:
     }
 
 
-def _compiled(fn: Any, *args: Any) -> tuple[Any, float]:
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    return compiled, time.perf_counter() - t0
-
-
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
@@ -150,11 +144,11 @@ def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     t_start = time.perf_counter()
     trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
     key = jax.random.key(seed)
-    init, init_s = _compiled(trainer.init, key, hp)
+    init, init_s = compile_timed(trainer.init, key, hp)
     carry = init(key, hp)
     every = cfg["eval_every"]
-    step, run_s = _compiled(lambda c, h: trainer.run(c, h, every), carry, hp)
-    evaluate, eval_s = _compiled(lambda k, s: trainer.evaluate(k, s), key, carry.learner_state)
+    step, run_s = compile_timed(lambda c, h: trainer.run(c, h, every), carry, hp)
+    evaluate, eval_s = compile_timed(lambda k, s: trainer.evaluate(k, s), key, carry.learner_state)
     pieces = {"init": init_s, "training": run_s, "evaluation": eval_s}
     curve, train_s, start_s = [], 0.0, None
     per = trainer.num_envs * trainer.num_steps
@@ -283,9 +277,7 @@ def ceiling_rows(task: str, cfg: dict, num_steps: int) -> list[dict]:
     for system, fn, init in (("brax.envs (jit vmap step)", brax_run, state),
                              ("pgjax adapter (rollout_stream)", pgjax_run, carry),
                              ("pgjax adapter with reset_pool=1", pgjax_run, pooled)):
-        t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(init, jax.random.key(2)).compile()
-        compile_s = time.perf_counter() - t0
+        compiled, compile_s = compile_timed(fn, init, jax.random.key(2))
         jax.block_until_ready(compiled(init, jax.random.key(2)))
         t1 = time.perf_counter()
         jax.block_until_ready(compiled(init, jax.random.key(3)))
@@ -318,9 +310,7 @@ def update_ceiling_rows(task: str, cfg: dict) -> list[dict]:
         if fn is None:
             batch = out[1]
             fn, args = (lambda b, k: learner.update(state, b, k, hp)), (batch, key)
-        t0 = time.perf_counter()
-        compiled = jax.jit(fn).lower(*args).compile()
-        compile_s = time.perf_counter() - t0
+        compiled, compile_s = compile_timed(fn, *args)
         out = jax.block_until_ready(compiled(*args))
         walls = []
         for _ in range(3):

@@ -116,11 +116,15 @@ def all_finite(tree: Any, nan_only: bool = False) -> Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
+def select_rows(rows: Array, on_true: Any, on_false: Any) -> Any:
+    """Leaves ``[B, ...]``: those of ``on_true`` in the rows where ``rows[B]`` is true,
+    else those of ``on_false`` (the two trees have one structure)."""
+    return jax.tree.map(
+        lambda a, b: jnp.where(rows.reshape(rows.shape + (1,) * (a.ndim - 1)), a, b),
+        on_true, on_false)
+
+
 def reset_memory(memory: Any, done: Array) -> Any:
     """A policy's memory (leaves ``[B, ...]``) with the rows where ``done[B]`` is true set
     to zeros, the memory at an episode's start."""
-
-    def one(m: Array) -> Array:
-        return jnp.where(done.reshape(done.shape + (1,) * (m.ndim - 1)), jnp.zeros_like(m), m)
-
-    return jax.tree.map(one, memory)
+    return select_rows(done, jax.tree.map(jnp.zeros_like, memory), memory)

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from pgjax.envs.core import Environment
 from pgjax.envs.wrappers import AutoReset, EpisodeStats
 from pgjax.normalize import pool_moments
-from pgjax.ops import block_length, reset_memory, scan_blocks
+from pgjax.ops import block_length, reset_memory, scan_blocks, select_rows
 from pgjax.types import Array, EpisodeInfo, PRNGKey, Transition
 
 ActFn = Callable[[PRNGKey, Any], tuple[Array, Array]]
@@ -81,13 +81,6 @@ def reset_with_pool(key: PRNGKey, env: Environment, env_params: Any, num_envs: i
     return RolloutCarry(jax.tree.map(head, states), jax.tree.map(head, ts.obs), pool=pool)
 
 
-def _batch_select(done: Array, on_true: Any, on_false: Any) -> Any:
-    """Leaves ``[B, ...]``: ``on_true`` where ``done[B]``, else ``on_false``."""
-    return jax.tree.map(
-        lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b),
-        on_true, on_false)
-
-
 def reset_from_pool(env: Environment, env_params: Any, pool: ResetPool, state: Any, ts: Any
                     ) -> tuple[Any, Any, ResetPool]:
     """Continue the ``B`` environments whose step ended an episode from the pool's next
@@ -106,8 +99,8 @@ def reset_from_pool(env: Environment, env_params: Any, pool: ResetPool, state: A
                         lambda p: draw_pool(p.key, env, env_params, size), lambda p: p, pool)
     index = jnp.where(done, pool.next + jnp.cumsum(done, dtype=jnp.int32) - 1, 0)
     fresh = jax.tree.map(lambda x: x[index], (pool.states, pool.obs))
-    state = _batch_select(done, fresh[0], state)
-    obs = _batch_select(done, fresh[1], ts.obs)
+    state = select_rows(done, fresh[0], state)
+    obs = select_rows(done, fresh[1], ts.obs)
     return state, ts._replace(obs=obs), pool._replace(next=pool.next + need)
 
 
