@@ -79,7 +79,8 @@ def stop_at_4(p: pgjax.Progress) -> None:
 
 def more_checks(work: Path) -> dict[str, object]:
     """The slow set's further layouts: 2 devices for the sweep, each run alone on one
-    device, runs 4 side by side, and a resume in other groups."""
+    device and on four (and equal to the run made alone), a 2 x 2 runs-by-envs mesh, runs 4
+    side by side, and a resume in other groups."""
     res: dict[str, object] = {"devices": len(jax.devices())}
     sweep = {"learning_rate": [3e-4, 1e-3]}
     wide = {n: pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=n, **WIDE)
@@ -90,6 +91,16 @@ def more_checks(work: Path) -> dict[str, object]:
                            run_batch=1, **WIDE) for n in (None, 4)}
     res["wide_alone_equal"] = leaves_equal(ones[None].state, ones[4].state) and not \
         metrics_equal(ones[None], ones[4])
+    # one run at a time: every run of a sweep on 4 devices is the run made alone
+    alone = pgjax.train("CartPole-v1", "ppo", seed=3, learning_rate=3e-4, **WIDE)
+    res["alone_equal"] = leaves_equal(jax.tree.map(lambda x: x[3], ones[4].state),
+                                      alone.state) and all(
+        np.array_equal(ones[4].metrics[k][3], alone.metrics[k], equal_nan=True)
+        for k in alone.metrics)
+    # a 2 x 2 mesh: runs over 2 devices, each run's environments over 2
+    c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
+    mesh = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, env_devices=2, **SMALL)
+    res["mesh_param_gap"] = max_param_gap(c, mesh)
     # four runs side by side: groups of 4 on one device = 4 per device on 2
     quad1 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch=4, **WIDE)
     quad2 = pgjax.train("CartPole-v1", "ppo", num_seeds=8, run_batch="all", devices=2,
@@ -134,18 +145,6 @@ def main() -> None:
     res["runs_sharded"] = len(jax.tree.leaves(four.state)[0].sharding.device_set) \
         if hasattr(jax.tree.leaves(four.state)[0], "sharding") else 0
     res["run_batch_recorded"] = wide[None].config["run_batch"]
-    # one run at a time: every run of a sweep on 4 devices is the run made alone
-    ones4 = pgjax.train("CartPole-v1", "ppo", num_seeds=4, sweep=sweep, devices=4,
-                        run_batch=1, **WIDE)
-    alone = pgjax.train("CartPole-v1", "ppo", seed=3, learning_rate=3e-4, **WIDE)
-    res["alone_equal"] = leaves_equal(jax.tree.map(lambda x: x[3], ones4.state),
-                                      alone.state) and all(
-        np.array_equal(ones4.metrics[k][3], alone.metrics[k], equal_nan=True)
-        for k in alone.metrics)
-    # a 2 x 2 mesh: runs over 2 devices, each run's environments over 2
-    c = pgjax.train("CartPole-v1", "ppo", num_seeds=4, **SMALL)
-    mesh = pgjax.train("CartPole-v1", "ppo", num_seeds=4, devices=4, env_devices=2, **SMALL)
-    res["mesh_param_gap"] = max_param_gap(c, mesh)
     # envs axis: one run's 4 environments over 2 devices
     base = pgjax.train("CartPole-v1", "ppo", **SMALL)
     split = pgjax.train("CartPole-v1", "ppo", devices=2, env_devices=2, **SMALL)

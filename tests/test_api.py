@@ -25,6 +25,7 @@ def _cartpole_ppo() -> pgjax.Result:
     return pgjax.train("CartPole-v1", "ppo")
 
 
+@pytest.mark.xdist_group("cartpole_ppo_default")  # one _cartpole_ppo run
 def test_one_call_trains_cartpole_and_the_policy_runs_in_gymnasium() -> None:
     import gymnasium
 
@@ -51,6 +52,7 @@ def test_one_call_trains_cartpole_and_the_policy_runs_in_gymnasium() -> None:
     assert batch.shape == (3,)
 
 
+@pytest.mark.xdist_group("cartpole_ppo_default")  # one _cartpole_ppo run
 def test_annealed_learning_rate_reaches_zero_at_the_last_update() -> None:
     lr = _cartpole_ppo().metrics["learning_rate"]
     assert lr.shape == (977,)  # ceil(500,000 / (4 x 128)) updates

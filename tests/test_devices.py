@@ -70,15 +70,20 @@ def test_more_layouts_are_bitwise_the_runs_on_one_device(more: dict[str, Any]) -
     assert more["regroup_recorded"] == 2  # the folder records the groups it continued in
 
 
-def test_each_run_of_a_sweep_is_bitwise_the_run_alone(results: dict[str, Any]) -> None:
-    assert results["alone_equal"]  # run_batch=1 on 4 devices
+def test_the_default_run_batch_is_recorded(results: dict[str, Any]) -> None:
     # the default on a machine of 4 devices: 8 runs in groups of 2, recorded in the config
     assert results["run_batch_recorded"] == 2
 
 
-def test_a_runs_by_envs_mesh_agrees_with_one_device(results: dict[str, Any]) -> None:
+@pytest.mark.slow  # four more compiled runs (the slow set's more_checks)
+def test_each_run_of_a_sweep_is_bitwise_the_run_alone(more: dict[str, Any]) -> None:
+    assert more["alone_equal"]  # run_batch=1 on 4 devices
+
+
+@pytest.mark.slow  # (more_checks)
+def test_a_runs_by_envs_mesh_agrees_with_one_device(more: dict[str, Any]) -> None:
     # 2 x 2: the envs axis is only equal up to reduction order (as below)
-    assert results["mesh_param_gap"] < 1e-4
+    assert more["mesh_param_gap"] < 1e-4
 
 
 def test_envs_axis_over_2_devices_agrees_with_one_device(results: dict[str, Any]) -> None:

@@ -185,6 +185,7 @@ def test_aliased_gridworld_recurrent_beats_the_memoryless_optimum() -> None:
     assert result.eval_returns.mean() > best.value
 
 
+@pytest.mark.slow  # 300k steps; the T-maze and aliased gridworld show memory in the default set
 def test_position_only_cartpole_reaches_400() -> None:
     result = pgjax.train("CartPole-v1", "ppo", seed=0, env_options={"observe": "positions"},
                          policy="gru", memory_size=32, hidden_sizes=(32,), num_envs=16,
