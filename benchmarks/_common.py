@@ -9,11 +9,12 @@ the result numbers it reports.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,44 @@ def compile_timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     return compiled, time.perf_counter() - t0
+
+
+# JAX's own timings of every program it makes: tracing, lowering to MLIR, XLA's compile
+COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+                  "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                  "/jax/core/compile/backend_compile_duration")
+
+
+@contextlib.contextmanager
+def compile_log() -> Iterator[list[tuple[str, str, float]]]:
+    """Record every trace, lowering and XLA compile JAX does inside the block, by JAX's
+    own monitoring events: a list of ``(event, function name, seconds)`` that fills as
+    the block runs. Both systems of a comparison are measured this way, so a program
+    compiled again (a changed input layout, a cache miss) counts wherever it happens."""
+    from jax import monitoring
+
+    log: list[tuple[str, str, float]] = []
+
+    def listen(event: str, duration: float, **kwargs: Any) -> None:
+        if event in COMPILE_EVENTS:
+            log.append((event.rsplit("/", 1)[-1], str(kwargs.get("fun_name", "")), duration))
+
+    monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield log
+    finally:
+        monitoring.unregister_event_duration_listener(listen)
+
+
+def compile_seconds(log: list[tuple[str, str, float]]) -> dict[str, float]:
+    """A :func:`compile_log`'s totals: seconds per event and ``total``, and ``programs``,
+    the number of XLA compiles."""
+    totals = {event.rsplit("/", 1)[-1]: 0.0 for event in COMPILE_EVENTS}
+    for event, _, seconds in log:
+        totals[event] += seconds
+    totals["total"] = sum(totals.values())
+    totals["programs"] = float(sum(e == "backend_compile_duration" for e, _, _ in log))
+    return totals
 
 
 def compile_and_run(fn: Callable[..., Any], *args: Any) -> tuple[Any, float, float]:

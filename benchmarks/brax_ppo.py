@@ -21,15 +21,19 @@ real last observation (brax by default masks it out of the loss:
 ``bootstrap_on_timeout=False``) and starts each episode from a fresh reset, handed out by
 a pool drawn ahead (``reset_pool=1``; brax's ``AutoResetWrapper`` restores the first state
 it drew for that environment); brax draws its entropy estimate's noise per minibatch,
-pgjax once per update. brax.training's ``jax.device_put_replicated`` was removed in jax
-0.10: the benchmark gives it a stand-in that puts the replicated value on the local
-device, never a change in pgjax.
+pgjax per epoch (``noise_per_epoch``). brax.training's ``jax.device_put_replicated`` was
+removed in jax 0.10: the benchmark gives it a stand-in that puts the replicated value on
+the local device, never a change in pgjax.
 
-Rows: ``system``, ``task``, ``config``, ``compile_s`` and ``compile_s_pieces`` (pgjax: its
-init, training chunk and evaluation programs, each compiled on its own; brax: its setup
-before the first evaluation, that evaluation's time less the quickest one's, and the first
-update's time less the median of the later ones), ``start_s`` (from the call to the end
-of the first evaluated update: what a user waits for a first result), ``wall_s``
+Rows: ``system``, ``task``, ``config``, ``compile_s`` (every trace, lowering and XLA compile
+of the run, summed from JAX's own monitoring events on both sides, so a program compiled
+again counts: ``compile_s_jax_events`` splits it, and brax's row adds its costliest
+functions and how many times its evaluator compiled) and ``compile_s_pieces`` (wall
+clock; pgjax: its init, training chunk and evaluation programs, each compiled on its own;
+brax: its setup before the first evaluation, that evaluation's time less the quickest
+one's, and the first update's time less the median of the later ones), ``start_s``
+(from the call to the end of the first evaluated update: what a user waits for a first
+result), ``wall_s``
 (training only), training ``env_steps_per_s`` (steady state: brax's own ``training/sps``
 of the updates after the first, pgjax's steps over training time), ``final_return`` (mean
 over seeds), the return at every evaluation point (mean, min, max, std over seeds),
@@ -57,7 +61,13 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import compile_timed, parse_args, write_rows  # noqa: E402
+from _common import (  # noqa: E402
+    compile_log,
+    compile_seconds,
+    compile_timed,
+    parse_args,
+    write_rows,
+)
 
 import pgjax  # noqa: E402
 
@@ -140,6 +150,12 @@ def pgjax_settings(cfg: dict) -> dict:
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
+    with compile_log() as log:
+        run = _run_pgjax(task, cfg, seed)
+    return {**run, "compile_s": compile_seconds(log)["total"], "compile": compile_seconds(log)}
+
+
+def _run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     options = {"backend": cfg["backend"], "max_steps": episode_length(cfg)}
     t_start = time.perf_counter()
     trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
@@ -191,6 +207,18 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
     with contextlib.redirect_stdout(sys.stderr):  # mujoco's import prints to stdout
         from brax import envs
         from brax.training.agents.ppo import train as ppo
+    with compile_log() as log:
+        run = _run_brax(envs, ppo, task, cfg, seed)
+    by_name: dict[str, float] = {}
+    for _, name, seconds in log:
+        by_name[name] = by_name.get(name, 0.0) + seconds
+    evals = [n for e, n, _ in log if e == "backend_compile_duration" and "eval" in n]
+    return {**run, "compile_s": compile_seconds(log)["total"], "compile": compile_seconds(log),
+            "compile_by_function": dict(sorted(by_name.items(), key=lambda kv: -kv[1])[:8]),
+            "evaluation_compiles": len(evals)}
+
+
+def _run_brax(envs: Any, ppo: Any, task: str, cfg: dict, seed: int) -> dict:
     t_start = time.perf_counter()
     env = envs.get_environment(task, backend=cfg["backend"])
     points: list[tuple[int, dict]] = []
@@ -360,8 +388,16 @@ def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
         "system": system, "task": f"brax/{task}",
         "config": {**cfg, "seeds": len(runs)},
         "compile_s": float(np.median([r["compile_s"] for r in runs])),
+        # (seed 0 is the process's first run of its system: later ones find JAX's
+        # in-process caches warm, brax's first run also JAX's first in the process)
+        "compile_s_per_seed": [r["compile_s"] for r in runs],
         "compile_s_pieces": {k: float(np.median([r["compile_s_pieces"][k] for r in runs]))
                              for k in runs[0]["compile_s_pieces"]},
+        "compile_s_jax_events": {k: float(np.median([r["compile"][k] for r in runs]))
+                                 for k in runs[0]["compile"]},
+        **({"evaluation_compiles": [r["evaluation_compiles"] for r in runs],
+            "compile_by_function": runs[0]["compile_by_function"]}
+           if "evaluation_compiles" in runs[0] else {}),
         "start_s": float(np.median([r["start_s"] for r in runs])),
         "eval_steps": [p[1] for p in runs[0]["curve"]],
         "eval_return_mean": returns.mean(0).tolist(),
