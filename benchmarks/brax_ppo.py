@@ -187,12 +187,17 @@ def replicated_stand_in() -> Any:
     """``jax.device_put_replicated`` (removed in jax 0.10) for brax.training: the value
     with a leading axis of one per device, placed by an identity ``pmap`` so that it has
     the sharding brax's ``pmap``-ed steps return (a plain ``device_put`` would make the
-    second update compile again for the other input sharding)."""
+    second update compile again for the other input sharding). The ``pmap`` names its
+    axis ``"i"``, as brax's training ``pmap`` does: under jax 0.10 an array carries the
+    axis names it was made under, and with the default name brax's evaluator compiled
+    again for each kind of state it was given (measured: 4 evaluator compiles in a short
+    run, 2 with the name; the 2 left are brax's own, its first evaluation's state comes
+    from a plain ``jit``)."""
     missing = not hasattr(jax, "device_put_replicated")
     if missing:
         def put(x: Any, devices: list) -> Any:
             stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
-            return jax.pmap(lambda v: v, devices=devices)(stacked)
+            return jax.pmap(lambda v: v, axis_name="i", devices=devices)(stacked)
 
         jax.device_put_replicated = put  # type: ignore[attr-defined]
     try:
