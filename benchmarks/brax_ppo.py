@@ -150,9 +150,16 @@ def pgjax_settings(cfg: dict) -> dict:
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
     evaluation."""
+    return logged_compiles(_run_pgjax, task, cfg, seed)[0]
+
+
+def logged_compiles(fn: Any, *args: Any) -> tuple[dict, list[tuple[str, str, float]]]:
+    """``fn(*args)``'s run dict with ``compile_s`` (every trace, lowering and XLA compile
+    while it ran, by JAX's events) and their split ``compile``, and the events' log."""
     with compile_log() as log:
-        run = _run_pgjax(task, cfg, seed)
-    return {**run, "compile_s": compile_seconds(log)["total"], "compile": compile_seconds(log)}
+        run = fn(*args)
+    totals = compile_seconds(log)
+    return {**run, "compile_s": totals["total"], "compile": totals}, log
 
 
 def _run_pgjax(task: str, cfg: dict, seed: int) -> dict:
@@ -177,7 +184,7 @@ def _run_pgjax(task: str, cfg: dict, seed: int) -> dict:
         curve.append((train_s, (i + 1) * every * per, float(jnp.mean(returns))))
         start_s = start_s or time.perf_counter() - t_start
     steps = trainer.num_iterations * per
-    return {"compile_s": sum(pieces.values()), "compile_s_pieces": pieces,
+    return {"compile_s_pieces": pieces,
             "start_s": start_s, "wall_s": train_s, "env_steps": steps,
             "env_steps_per_s": steps / train_s, "final_return": curve[-1][2], "curve": curve}
 
@@ -212,14 +219,13 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
     with contextlib.redirect_stdout(sys.stderr):  # mujoco's import prints to stdout
         from brax import envs
         from brax.training.agents.ppo import train as ppo
-    with compile_log() as log:
-        run = _run_brax(envs, ppo, task, cfg, seed)
+    run, log = logged_compiles(_run_brax, envs, ppo, task, cfg, seed)
     by_name: dict[str, float] = {}
     for _, name, seconds in log:
         by_name[name] = by_name.get(name, 0.0) + seconds
     evals = [n for e, n, _ in log if e == "backend_compile_duration" and "eval" in n]
-    return {**run, "compile_s": compile_seconds(log)["total"], "compile": compile_seconds(log),
-            "compile_by_function": dict(sorted(by_name.items(), key=lambda kv: -kv[1])[:8]),
+    return {**run, "compile_by_function": dict(sorted(by_name.items(),
+                                                      key=lambda kv: -kv[1])[:8]),
             "evaluation_compiles": len(evals)}
 
 
@@ -262,14 +268,13 @@ def _run_brax(envs: Any, ppo: Any, task: str, cfg: dict, seed: int) -> dict:
     evals = [m["eval/epoch_eval_time"] for _, m in points]
     pieces = {"setup": stamps[0] - evals[0], "evaluation": evals[0] - min(evals),
               "training": float(excess[0])}
-    compile_s = sum(pieces.values())
     steps = trained[-1][0]
     sps = [m["training/sps"] for _, m in trained[2:]] or [steps / train_s]
     curve, elapsed = [], 0.0
     for (s, m), w, e in zip(trained, walls, excess, strict=True):
         elapsed += float(w - e)
         curve.append((elapsed, s, m["eval/episode_reward"]))
-    return {"compile_s": compile_s, "compile_s_pieces": pieces, "start_s": stamps[1],
+    return {"compile_s_pieces": pieces, "start_s": stamps[1],
             "wall_s": train_s, "env_steps": steps,
             "env_steps_per_s": float(np.median(sps)), "final_return": curve[-1][2],
             "curve": curve}
