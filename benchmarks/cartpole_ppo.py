@@ -39,6 +39,7 @@ from jax.flatten_util import ravel_pytree
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import (  # noqa: E402
     PEERS,
+    compile_timed,
     parse_args,
     part_ceilings,
     run_peer,
@@ -277,9 +278,7 @@ def raw_throughput(num_envs: int, num_steps: int) -> dict:
         # depend on every step, so the compiler cannot fold the dynamics away
         return batch.reward.sum() + batch.obs[..., 2].sum()
 
-    t0 = time.perf_counter()
-    compiled = jax.jit(run).lower(jax.random.key(0)).compile()
-    compile_s = time.perf_counter() - t0
+    compiled, compile_s = compile_timed(run, jax.random.key(0))
     jax.block_until_ready(compiled(jax.random.key(2)))  # warm: buffers allocated once
     t1 = time.perf_counter()
     jax.block_until_ready(compiled(jax.random.key(1)))

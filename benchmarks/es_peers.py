@@ -41,7 +41,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import parse_args, write_rows  # noqa: E402
+from _common import compile_timed, parse_args, write_rows  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax.algos import registered_algos  # noqa: E402
@@ -79,9 +79,7 @@ def run_pgjax(algo: Any, settings: dict[str, Any], cfg: dict[str, Any]) -> dict[
         episodes_per_candidate=cfg["episodes_per_candidate"],
         center_episodes=cfg["center_episodes"], num_generations=cfg["num_generations"],
         max_steps=cfg["episode_steps"], eval_episodes=0, **settings)
-    t0 = time.perf_counter()
-    compiled = jax.jit(trainer).lower(jax.random.key(0), hp).compile()
-    compile_s = time.perf_counter() - t0
+    compiled, compile_s = compile_timed(trainer, jax.random.key(0), hp)
     seeds = []
     for seed in cfg["seeds"]:
         t1 = time.perf_counter()
