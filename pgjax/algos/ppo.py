@@ -560,10 +560,14 @@ def _update(cfg: ActorCriticConfig, nets: ActorCriticNets | RecurrentNetwork,
 
             def refresh(theta: Array, data: dict[str, Array], epoch: Array
                         ) -> dict[str, Array]:
-                a, g, v = fresh_advantages(cfg, ac_nets, unravel(theta), hparams, obs,
-                                           final_obs[-1], rewards, terminated, truncated,
-                                           next_values, cfg.advantage_segment)
-                return dict(data, adv=a.reshape(n), target=g.reshape(n), value=v.reshape(n))
+                def recompute(d: dict[str, Array]) -> dict[str, Array]:
+                    a, g, v = fresh_advantages(cfg, ac_nets, unravel(theta), hparams, obs,
+                                               final_obs[-1], rewards, terminated,
+                                               truncated, next_values, cfg.advantage_segment)
+                    return dict(d, adv=a.reshape(n), target=g.reshape(n), value=v.reshape(n))
+
+                # epoch 0's critic is the one the batch's advantages were computed with
+                return jax.lax.cond(epoch > 0, recompute, lambda d: d, data)
     if cfg.squash and cfg.noise_per_epoch:  # a draw per epoch, picked at its start
         key, k_noise = jax.random.split(key)
         flat["noise"] = jax.random.normal(k_noise, (cfg.num_epochs,) + flat["action"].shape)
