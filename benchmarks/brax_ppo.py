@@ -20,8 +20,9 @@ Differences that remain (they are the point of pgjax): pgjax bootstraps a timeou
 real last observation (brax by default masks it out of the loss:
 ``bootstrap_on_timeout=False``) and starts each episode from a fresh reset, handed out by
 a pool drawn ahead (``reset_pool=1``; brax's ``AutoResetWrapper`` restores the first state
-it drew for that environment); brax draws its entropy estimate's noise per minibatch,
-pgjax per epoch (``noise_per_epoch``). brax.training's ``jax.device_put_replicated`` was
+it drew for that environment; measured on hopper, brax.training with fresh resets
+learns the same: ``--brax-fresh-resets``); brax draws its entropy estimate's noise per
+minibatch, pgjax per epoch (``noise_per_epoch``). brax.training's ``jax.device_put_replicated`` was
 removed in jax 0.10: the benchmark gives it a stand-in that puts the replicated value on
 the local device, never a change in pgjax.
 
@@ -44,6 +45,8 @@ least brax's less the larger seed std; at the end at least equal). ``ceiling`` r
 the bare environment step (random actions) through brax's API and through pgjax's adapter
 (with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
 trainer's speed.
+Experiments: ``--first-seed`` and ``--no-ceilings`` (more seeds), ``--pgjax-set K=V``
+(pgjax alone with a setting changed), ``--brax-fresh-resets``.
 ``--quick`` (the test suite's smoke run) trains pgjax on inverted_pendulum with one seed
 (brax.training's row says ``skipped``: its compile would double the smoke run).
 """
@@ -96,9 +99,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
     },
 }
 # Returns whose first evaluation at or above them times a run (wall time to threshold,
-# compilation included): brax's solved pendulum, and about what brax.training reaches
-# within the small budgets
-THRESHOLDS = {"inverted_pendulum": 950.0, "hopper": 200.0, "ant": 0.0}
+# compilation included): brax's solved pendulum; on the locomotion tasks two thirds of
+# brax.training's mean final return in the budget, to the nearest 50 (hopper 294 -> 200,
+# ant 492 -> 350)
+THRESHOLDS = {"inverted_pendulum": 950.0, "hopper": 200.0, "ant": 350.0}
 # The smoke run: two updates, 8 evaluation episodes of at most 100 steps, on the spring
 # backend, which both systems compile faster than the generalized one (the script's path
 # is the same)
@@ -144,6 +148,7 @@ def pgjax_settings(cfg: dict) -> dict:
         "entropy_coef": cfg["entropy_cost"], "reward_scale": cfg["reward_scaling"],
         "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
         "eval_max_steps": episode_length(cfg),
+        **cfg.get("pgjax", {}),  # an experiment's settings (--pgjax-set)
     }
 
 
@@ -214,12 +219,14 @@ def replicated_stand_in() -> Any:
             del jax.device_put_replicated  # type: ignore[attr-defined]
 
 
-def run_brax(task: str, cfg: dict, seed: int) -> dict:
-    """One brax.training PPO run with the same work, evaluated after every update."""
+def run_brax(task: str, cfg: dict, seed: int, fresh_resets: bool = False) -> dict:
+    """One brax.training PPO run with the same work, evaluated after every update
+    (``fresh_resets``: its environments wrapped by ``fresh_reset_wrap``)."""
     with contextlib.redirect_stdout(sys.stderr):  # mujoco's import prints to stdout
         from brax import envs
         from brax.training.agents.ppo import train as ppo
-    run, log = logged_compiles(_run_brax, envs, ppo, task, cfg, seed)
+    run, log = logged_compiles(_run_brax, envs, ppo, task, cfg, seed,
+                               fresh_reset_wrap if fresh_resets else None)
     by_name: dict[str, float] = {}
     for _, name, seconds in log:
         by_name[name] = by_name.get(name, 0.0) + seconds
@@ -229,7 +236,51 @@ def run_brax(task: str, cfg: dict, seed: int) -> dict:
             "evaluation_compiles": len(evals)}
 
 
-def _run_brax(envs: Any, ppo: Any, task: str, cfg: dict, seed: int) -> dict:
+def fresh_reset_wrap(env: Any, episode_length: int = 1000, action_repeat: int = 1,
+                     randomization_fn: Any = None) -> Any:
+    """brax.training's own training wrappers (``brax.envs.training.wrap``) with one
+    change, for an experiment on brax's side: an ended episode goes on from a fresh
+    reset, drawn from a key the state carries, instead of the first state that
+    environment drew (brax's ``AutoResetWrapper``), as pgjax's environments do. Every
+    step computes every environment's reset (slower; not a speed comparison)."""
+    from brax.envs.wrappers import training as wrappers
+
+    if randomization_fn is not None:
+        raise ValueError("fresh_reset_wrap: randomization_fn is not supported")
+    inner = wrappers.EpisodeWrapper(wrappers.VmapWrapper(env), episode_length,
+                                    action_repeat)
+
+    class FreshAutoReset(wrappers.Wrapper):
+        def reset(self, rng: jax.Array) -> Any:
+            state = self.env.reset(rng)
+            state.info["reset_key"] = rng
+            return state
+
+        def step(self, state: Any, action: jax.Array) -> Any:
+            if "steps" in state.info:
+                steps = jnp.where(state.done, jnp.zeros_like(state.info["steps"]),
+                                  state.info["steps"])
+                state.info.update(steps=steps)
+            state = state.replace(done=jnp.zeros_like(state.done))
+            state = self.env.step(state, action)
+            keys = jax.vmap(jax.random.split)(state.info["reset_key"])
+            fresh = self.env.reset(keys[:, 1])
+
+            def where_done(x: jax.Array, y: jax.Array) -> jax.Array:
+                done = state.done.reshape((x.shape[0],) + (1,) * (x.ndim - 1))
+                return jnp.where(done, x, y)
+
+            state.info["reset_key"] = keys[:, 0]
+            return state.replace(
+                pipeline_state=jax.tree.map(where_done, fresh.pipeline_state,
+                                            state.pipeline_state),
+                obs=jax.tree.map(where_done, fresh.obs, state.obs))
+
+    return FreshAutoReset(inner)
+
+
+def _run_brax(envs: Any, ppo: Any, task: str, cfg: dict, seed: int,
+              wrap_env_fn: Any = None) -> dict:
     t_start = time.perf_counter()
     env = envs.get_environment(task, backend=cfg["backend"])
     points: list[tuple[int, dict]] = []
@@ -251,7 +302,7 @@ def _run_brax(envs: Any, ppo: Any, task: str, cfg: dict, seed: int) -> dict:
             learning_rate=cfg["learning_rate"], entropy_cost=cfg["entropy_cost"],
             reward_scaling=cfg["reward_scaling"], normalize_observations=True,
             num_eval_envs=cfg.get("eval_episodes", EVAL_EPISODES), seed=seed,
-            progress_fn=progress)
+            progress_fn=progress, wrap_env_fn=wrap_env_fn)
     trained = [(s, m) for s, m in points if s > 0]
     walls = np.diff([0.0] + [m["training/walltime"] for _, m in trained])
     # brax's epochs compile on first use, and its second compiles again here (the
@@ -459,6 +510,17 @@ def main() -> None:
     def extra(parser: Any) -> None:
         parser.add_argument("--seeds", type=int, default=3)
         parser.add_argument("--tasks", default=",".join(CONFIGS))
+        parser.add_argument("--first-seed", type=int, default=0,
+                            help="seeds first-seed .. first-seed + seeds - 1 (more seeds "
+                                 "of a task, written to another --out)")
+        parser.add_argument("--no-ceilings", action="store_true",
+                            help="train only: leave out the ceiling rows")
+        parser.add_argument("--pgjax-set", action="append", default=[], metavar="K=V",
+                            help="an experiment: train pgjax alone with setting K=V (a "
+                                 "JSON value) over the benchmark's; repeatable")
+        parser.add_argument("--brax-fresh-resets", action="store_true",
+                            help="an experiment: brax.training alone, its episodes "
+                                 "restarting from fresh resets (fresh_reset_wrap)")
         parser.add_argument("--ceilings-only", action="store_true",
                             help="time only the ceiling rows and add them to the rows "
                                  "already in OUT/brax_ppo.json")
@@ -482,16 +544,29 @@ def main() -> None:
         return
     for task in tasks:
         cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
+        if args.pgjax_set:
+            cfg["pgjax"] = dict(_setting(kv) for kv in args.pgjax_set)
         runs: dict[str, list[dict]] = {"pgjax": [], "brax": []}
         # the smoke run trains pgjax only (brax.training's compile would double it)
         systems = ((("brax", run_brax),) if not args.quick else ()) + (("pgjax", run_pgjax),)
-        for seed in range(seeds):
+        if args.brax_fresh_resets:
+            systems = (("brax", lambda t, c, s: run_brax(t, c, s, fresh_resets=True)),)
+        elif args.pgjax_set:
+            systems = (("pgjax", run_pgjax),)
+        for seed in range(args.first_seed, args.first_seed + seeds):
             for system, fn in systems:
                 r = fn(task, cfg, seed)
                 runs[system].append(r)
                 print(f"{task} seed {seed} {system}: {r['env_steps_per_s']:,.0f} steps/s, "
                       f"compile {r['compile_s']:.1f} s, train {r['wall_s']:.1f} s, return "
                       f"{r['final_return']:.1f}", flush=True)
+        if args.brax_fresh_resets or args.pgjax_set:  # one system: an experiment
+            rows.append(summarise(f"brax.training {_brax_version()} with fresh resets"
+                                  if args.brax_fresh_resets else
+                                  f"pgjax {pgjax.__version__} with {cfg['pgjax']}",
+                                  task, cfg, runs["brax"] or runs["pgjax"]))
+            write_rows(str(out), __file__, rows)
+            continue
         pg = summarise("pgjax " + pgjax.__version__, task, cfg, runs["pgjax"])
         if runs["brax"]:
             bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
@@ -503,8 +578,11 @@ def main() -> None:
             bx = {"system": "brax.training " + _brax_version(), "task": f"brax/{task}",
                   "config": cfg, "status": "skipped", "reason": "--quick trains pgjax only",
                   "compile_s": None, "wall_s": None, "env_steps_per_s": None}
+        if args.first_seed:
+            for row in (pg, bx):
+                row["config"] = {**row["config"], "first_seed": args.first_seed}
         rows += [pg, bx]
-        if not args.quick:  # two more compilations: not in the smoke run
+        if not (args.quick or args.no_ceilings):  # more compilations: not in a smoke run
             rows += ceiling_rows(task, cfg, pgjax_settings(cfg)["num_steps"])
             rows += update_ceiling_rows(task, cfg)
         write_rows(str(out), __file__, rows)
@@ -519,6 +597,19 @@ def main() -> None:
         print(f"{row['task']} {row['system']} [{kind}]: "
               f"{row['env_steps_per_s']:,.0f} steps/s{extra_text}"
               + (f", return {row['final_return']:.1f}" if "final_return" in row else ""))
+
+
+def _setting(text: str) -> tuple[str, Any]:
+    """``"K=V"`` as ``(K, V)``, ``V`` read as JSON where it is JSON (else the string)."""
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise SystemExit(f"--pgjax-set {text!r}: expected KEY=VALUE")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def _brax_version() -> str:

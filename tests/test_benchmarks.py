@@ -26,3 +26,34 @@ def test_benchmark_quick_run(script: Path, tmp_path: Path) -> None:
     assert all(row["env_steps_per_s"] > 0 for row in ran)
     assert any(k.startswith("final_") for k in rows[0])
     assert (tmp_path / f"{script.stem}.png").stat().st_size > 1000
+
+
+def test_brax_fresh_reset_wrap_restarts_from_a_fresh_draw() -> None:
+    """brax_ppo's experiment wrapper (``--brax-fresh-resets``): an episode cut by the time
+    limit goes on from a reset drawn from the key the state carries (split at every step),
+    not from the first state that environment drew, as brax's ``AutoResetWrapper`` does."""
+    envs = pytest.importorskip("brax.envs")
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    sys.path.insert(0, str(BENCH))
+    import brax_ppo
+
+    env = envs.get_environment("inverted_pendulum", backend="spring")
+    wrapped = brax_ppo.fresh_reset_wrap(env, episode_length=2)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    state = jax.jit(wrapped.reset)(keys)
+    first_obs = state.obs
+    step = jax.jit(wrapped.step)
+    action = jnp.zeros((3, env.action_size))
+    state = step(state, action)
+    assert not bool(state.done.any())
+    state = step(state, action)  # the second step reaches the limit: every episode ends
+    assert bool(state.done.all())
+    k1 = jax.vmap(jax.random.split)(keys)[:, 0]
+    drawn = jax.vmap(env.reset)(jax.vmap(jax.random.split)(k1)[:, 1])
+    np.testing.assert_allclose(state.obs, drawn.obs, rtol=1e-5, atol=1e-6)
+    assert float(jnp.max(jnp.abs(state.obs - first_obs))) > 1e-4
+    state = step(state, action)  # the new episodes go on: the step count restarted
+    assert not bool(state.done.any())
