@@ -43,7 +43,8 @@ def test_brax_fresh_reset_wrap_restarts_from_a_fresh_draw() -> None:
     env = envs.get_environment("inverted_pendulum", backend="spring")
     wrapped = brax_ppo.fresh_reset_wrap(env, episode_length=2)
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    state = jax.jit(wrapped.reset)(keys)
+    reset = jax.jit(wrapped.reset)  # brax's own vmapped reset (the wrappers keep its obs)
+    state = reset(keys)
     first_obs = state.obs
     step = jax.jit(wrapped.step)
     action = jnp.zeros((3, env.action_size))
@@ -52,7 +53,7 @@ def test_brax_fresh_reset_wrap_restarts_from_a_fresh_draw() -> None:
     state = step(state, action)  # the second step reaches the limit: every episode ends
     assert bool(state.done.all())
     k1 = jax.vmap(jax.random.split)(keys)[:, 0]
-    drawn = jax.vmap(env.reset)(jax.vmap(jax.random.split)(k1)[:, 1])
+    drawn = reset(jax.vmap(jax.random.split)(k1)[:, 1])  # the same program: no compile
     np.testing.assert_allclose(state.obs, drawn.obs, rtol=1e-5, atol=1e-6)
     assert float(jnp.max(jnp.abs(state.obs - first_obs))) > 1e-4
     state = step(state, action)  # the new episodes go on: the step count restarted
