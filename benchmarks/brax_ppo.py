@@ -250,31 +250,21 @@ def fresh_reset_wrap(env: Any, episode_length: int = 1000, action_repeat: int = 
     inner = wrappers.EpisodeWrapper(wrappers.VmapWrapper(env), episode_length,
                                     action_repeat)
 
-    class FreshAutoReset(wrappers.Wrapper):
+    class FreshAutoReset(wrappers.AutoResetWrapper):
+        """brax's auto-reset, its "first state" replaced before every step by a reset
+        drawn from the key the state carries (split at every step)."""
+
         def reset(self, rng: jax.Array) -> Any:
-            state = self.env.reset(rng)
+            state = super().reset(rng)
             state.info["reset_key"] = rng
             return state
 
         def step(self, state: Any, action: jax.Array) -> Any:
-            if "steps" in state.info:
-                steps = jnp.where(state.done, jnp.zeros_like(state.info["steps"]),
-                                  state.info["steps"])
-                state.info.update(steps=steps)
-            state = state.replace(done=jnp.zeros_like(state.done))
-            state = self.env.step(state, action)
             keys = jax.vmap(jax.random.split)(state.info["reset_key"])
             fresh = self.env.reset(keys[:, 1])
-
-            def where_done(x: jax.Array, y: jax.Array) -> jax.Array:
-                done = state.done.reshape((x.shape[0],) + (1,) * (x.ndim - 1))
-                return jnp.where(done, x, y)
-
-            state.info["reset_key"] = keys[:, 0]
-            return state.replace(
-                pipeline_state=jax.tree.map(where_done, fresh.pipeline_state,
-                                            state.pipeline_state),
-                obs=jax.tree.map(where_done, fresh.obs, state.obs))
+            info = {**state.info, "first_pipeline_state": fresh.pipeline_state,
+                    "first_obs": fresh.obs, "reset_key": keys[:, 0]}
+            return super().step(state.replace(info=info), action)
 
     return FreshAutoReset(inner)
 
