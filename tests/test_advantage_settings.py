@@ -336,3 +336,88 @@ def test_brax_preset_loss_and_gradient_equal_brax_trainings() -> None:
     for a, b in zip(jax.tree.leaves(brax_params(got_grad)), jax.tree.leaves(want_grad),
                     strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * float(jnp.max(jnp.abs(b))))
+
+
+def test_brax_preset_whole_update_equals_brax_trainings_training_step() -> None:
+    """One whole update (2 epochs of 2 minibatches, Adam) of a real Pendulum rollout of 8
+    environments x 10 steps, with terminations set at random: pgjax under the ``brax``
+    preset against brax.training's training step rebuilt from its pieces (its
+    ``running_statistics.update`` on the batch first, its segment layout of ``[unrolls x
+    envs, unroll_length]``, the same permutation of segments per epoch, its own
+    ``compute_ppo_loss``, ``optax.adam``). The entropy term is off (its noise is drawn
+    differently on the two sides; the loss test above checks it with the same noise):
+    the same observation statistics and parameters, to float32 rounding."""
+    losses = pytest.importorskip("brax.training.agents.ppo.losses")
+    from brax.training import types
+    from brax.training.acme import running_statistics, specs
+    from brax.training.agents.ppo import networks as brax_networks
+
+    t, b, w, epochs, mbs = 10, 8, 5, 2, 2
+    trainer, hp = pgjax.make_trainer(
+        "Pendulum-v1", "ppo", preset="brax", num_envs=b, num_steps=t, total_steps=t * b,
+        advantage_segment=w, num_epochs=epochs, num_minibatches=mbs, entropy_coef=0.0,
+        scale_rewards=False)  # (Pendulum's own default scales them; brax's tasks do not)
+    carry = trainer.init(jax.random.key(0), hp)
+    state = carry.learner_state
+    _, batch = rollout_stream(jax.random.key(1), trainer._wrapped, trainer.env_params,
+                              lambda k, o: trainer.learner.act(k, state, o), carry.rollout,
+                              t, trainer.learner.env_action)
+    term = jax.random.uniform(jax.random.key(3), (t, b)) < 0.1
+    batch = batch._replace(terminated=term)
+    assert int(term.sum()) > 0 and not bool(batch.truncated.any())
+    key = jax.random.key(2)
+    new, _ = jax.jit(trainer.learner.update)(state, batch, key, hp)
+
+    def seq(x: Any) -> Any:  # [T, B, ...] -> [T / W x B, W, ...]: unroll-major, then env
+        x = x.reshape((t // w, w, b) + x.shape[2:])
+        return jnp.swapaxes(x, 1, 2).reshape((t // w * b, w) + x.shape[3:])
+
+    size, d = batch.obs.shape[-1], batch.action.shape[-1]
+    data = types.Transition(
+        observation=seq(batch.obs), action=seq(jnp.tanh(batch.action)),
+        reward=seq(batch.reward), discount=seq(1.0 - term.astype(jnp.float32)),
+        next_observation=seq(batch.final_obs),
+        extras={"state_extras": {"truncation": seq(batch.truncated.astype(jnp.float32))},
+                "policy_extras": {"raw_action": seq(batch.action),
+                                  "log_prob": seq(batch.log_prob),
+                                  "distribution_params": jnp.zeros((t // w * b, w, 2 * d))}})
+    stats = running_statistics.update(
+        running_statistics.init_state(specs.Array((size,), jnp.dtype("float32"))),
+        data.observation)
+    np.testing.assert_allclose(new.obs_stats.mean, stats.mean, atol=1e-5)
+    np.testing.assert_allclose(jnp.sqrt(new.obs_stats.var + 1e-8), stats.std, rtol=1e-5)
+    network = brax_networks.make_ppo_networks(
+        size, d, preprocess_observations_fn=running_statistics.normalize)
+
+    def to_brax(p: Any) -> Any:
+        nets = (p["policy"]["net"], p["value"])
+        return losses.PPONetworkParams(*({"params": {k.replace("Dense_", "hidden_"): v
+                                                     for k, v in n["params"].items()}}
+                                         for n in nets))
+
+    def loss(p: Any, mb: Any) -> Any:
+        return losses.compute_ppo_loss(
+            p, stats, mb, jax.random.key(9), network, entropy_cost=0.0,
+            discounting=hp.gamma, reward_scaling=hp.reward_scale,
+            gae_lambda=hp.gae_lambda, clipping_epsilon=hp.clip_eps,
+            normalize_advantage=True)[0]
+
+    opt = optax.adam(hp.learning_rate)
+    params = to_brax(state.params)
+    opt_state = opt.init(params)
+    # the update's shuffles: its key less the squashed policy's noise key, split first
+    perms = permutations(jax.random.split(key)[0], epochs, t // w * b)
+    step = jax.jit(lambda p, s, mb: opt.update(jax.grad(loss)(p, mb), s))
+    for e in range(epochs):
+        shuffled = jax.tree.map(
+            lambda x, order=perms[e]: x[order].reshape((mbs, -1) + x.shape[1:]), data)
+        for m in range(mbs):
+            updates, opt_state = step(params, opt_state,
+                                      jax.tree.map(lambda x, i=m: x[i], shuffled))
+            params = optax.apply_updates(params, updates)
+    start, got = ravel_pytree(to_brax(state.params))[0], ravel_pytree(to_brax(new.params))[0]
+    want = ravel_pytree(params)[0]
+    moved = float(jnp.max(jnp.abs(want - start)))
+    assert moved > 3 * hp.learning_rate  # (each of Adam's 4 steps moves a weight by ~lr)
+    # one step of a weight the other way would be 2 lr off; rounding is about 1e-6
+    np.testing.assert_allclose(got, want, rtol=0, atol=0.03 * hp.learning_rate)
