@@ -40,7 +40,10 @@ of the updates after the first, pgjax's steps over training time), ``final_retur
 over seeds), the return at every evaluation point (mean, min, max, std over seeds),
 ``time_to_threshold`` (compilation plus training time to the first evaluation at or above
 ``THRESHOLDS``, per seed and median), per-seed lists and the curves; pgjax's row adds its
-ratios to brax's and ``parity_vs_brax`` (from 40% of the budget on, is pgjax's mean at
+ratios to brax's (steps/s: ``speed_ratio_vs_brax`` of the medians,
+``speed_ratio_per_pair`` of each interleaved seed pair and their median
+``speed_ratio_paired_median``, which the machine's drift within a run moves less) and
+``parity_vs_brax`` (from 40% of the budget on, is pgjax's mean at
 least brax's less the larger seed std; at the end at least equal). ``ceiling`` rows time
 the bare environment step (random actions) through brax's API and through pgjax's adapter
 (with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
@@ -69,6 +72,7 @@ from _common import (  # noqa: E402
     compile_seconds,
     compile_timed,
     parse_args,
+    set_speed_ratios,
     write_rows,
 )
 
@@ -560,7 +564,10 @@ def main() -> None:
         pg = summarise("pgjax " + pgjax.__version__, task, cfg, runs["pgjax"])
         if runs["brax"]:
             bx = summarise("brax.training " + _brax_version(), task, cfg, runs["brax"])
-            pg["speed_ratio_vs_brax"] = pg["env_steps_per_s"] / bx["env_steps_per_s"]
+            # the ratio of medians and, robust to the machine's drift within a run, each
+            # interleaved pair's and their median
+            set_speed_ratios(pg, bx, runs["pgjax"], runs["brax"], key="speed_ratio_vs_brax")
+            pg["speed_ratio_paired_median"] = float(np.median(pg["speed_ratio_per_pair"]))
             pg["return_minus_brax"] = pg["final_return"] - bx["final_return"]
             pg["compile_ratio_vs_brax"] = pg["compile_s"] / bx["compile_s"]
             pg["parity_vs_brax"] = parity(pg, bx)
@@ -581,8 +588,9 @@ def main() -> None:
         if row.get("status"):
             print(f"{row['task']} {row['system']}: {row['status']} ({row['reason']})")
             continue
-        extra_text = (f", ratio {row['speed_ratio_vs_brax']:.2f}"
-                      if "speed_ratio_vs_brax" in row else "")
+        extra_text = (f", ratio {row['speed_ratio_vs_brax']:.2f} (paired median "
+                      f"{row['speed_ratio_paired_median']:.2f})"
+                      if "speed_ratio_paired_median" in row else "")
         kind = "ceiling" if row["config"] == "ceiling" else "train"
         print(f"{row['task']} {row['system']} [{kind}]: "
               f"{row['env_steps_per_s']:,.0f} steps/s{extra_text}"
