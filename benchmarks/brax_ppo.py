@@ -49,7 +49,8 @@ the bare environment step (random actions) through brax's API and through pgjax'
 (with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
 trainer's speed.
 Experiments: ``--first-seed`` and ``--no-ceilings`` (more seeds), ``--pgjax-set K=V``
-(pgjax alone with a setting changed), ``--brax-fresh-resets``.
+(pgjax alone with a setting changed), ``--brax-fresh-resets``; ``--pool FILES`` compares
+every seed of a task stored in result files (``pooled``, Welch's t-test per point).
 ``--quick`` (the test suite's smoke run) trains pgjax on inverted_pendulum with one seed
 (brax.training's row says ``skipped``: its compile would double the smoke run).
 """
@@ -434,6 +435,48 @@ def parity(ours: dict, peer: dict, from_fraction: float = 0.4) -> dict:
             "end_at_least_equal": bool(mine[:, -1].mean() >= theirs[:, -1].mean())}
 
 
+def pooled(paths: list[Path], task: str) -> dict:
+    """Every seed of ``task`` in the result files ``paths`` (the benchmark's rows and its
+    ``--first-seed`` and ``--brax-fresh-resets`` runs), per system: pgjax with the
+    benchmark's settings, brax.training, and brax.training with fresh resets (a seed
+    counted once per system). At each evaluation point: the number of seeds, the mean
+    and its standard error, and Welch's t-test of pgjax against brax.training, alone
+    and with its fresh-reset runs (which learn the same)."""
+    import json
+
+    from scipy import stats
+
+    seeds: dict[str, dict[int, list[float]]] = {"pgjax": {}, "brax": {}, "brax_fresh": {}}
+    steps: list[int] = []
+    for path in paths:
+        for row in json.loads(path.read_text()):
+            if row["task"] != f"brax/{task}" or not row.get("curves"):
+                continue
+            name = row["system"]
+            kind = ("brax_fresh" if "fresh resets" in name else "brax"
+                    if name.startswith("brax.training") else "pgjax"
+                    if " with " not in name else None)  # (a --pgjax-set experiment)
+            if kind is None:
+                continue
+            first = row["config"].get("first_seed", 0)
+            for i, curve in enumerate(row["curves"]):
+                seeds[kind].setdefault(first + i, [p[2] for p in curve])
+                steps = [p[1] for p in curve]
+    arrays = {k: np.asarray([v[s] for s in sorted(v)]) for k, v in seeds.items() if v}
+    out: dict[str, Any] = {"task": f"brax/{task}", "eval_steps": steps,
+                           "seeds": {k: sorted(v) for k, v in seeds.items()}}
+    for kind, a in arrays.items():
+        out[kind] = {"mean": a.mean(0).tolist(),
+                     "sem": (a.std(0, ddof=1) / np.sqrt(len(a))).tolist(),
+                     "final_per_seed": a[:, -1].tolist()}
+    both = np.concatenate([arrays["brax"], arrays.get("brax_fresh", arrays["brax"][:0])])
+    for name, peer in (("vs_brax", arrays["brax"]), ("vs_brax_and_fresh", both)):
+        test = stats.ttest_ind(arrays["pgjax"], peer, axis=0, equal_var=False)
+        out[name] = {"difference": (arrays["pgjax"].mean(0) - peer.mean(0)).tolist(),
+                     "welch_p": np.atleast_1d(test.pvalue).tolist()}
+    return out
+
+
 def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
     finals = [r["final_return"] for r in runs]
     returns = np.asarray([[p[2] for p in r["curve"]] for r in runs])  # [seeds, points]
@@ -515,6 +558,9 @@ def main() -> None:
         parser.add_argument("--brax-fresh-resets", action="store_true",
                             help="an experiment: brax.training alone, its episodes "
                                  "restarting from fresh resets (fresh_reset_wrap)")
+        parser.add_argument("--pool", nargs="+", type=Path, metavar="JSON",
+                            help="no training: pool every seed of --tasks in these result "
+                                 "files and compare (OUT/brax_ppo_<task>_pooled.json)")
         parser.add_argument("--ceilings-only", action="store_true",
                             help="time only the ceiling rows and add them to the rows "
                                  "already in OUT/brax_ppo.json")
@@ -524,6 +570,18 @@ def main() -> None:
     seeds = 1 if args.quick else args.seeds
     out = Path(args.out)
     rows: list[dict] = []
+    if args.pool:
+        import json
+
+        for task in tasks:
+            result = pooled(args.pool, task)
+            target = out / f"brax_ppo_{task}_pooled.json"
+            target.write_text(json.dumps(result, indent=2))
+            print(f"wrote {target}: " + "; ".join(
+                f"{k} n={len(result['seeds'][k])} final {result[k]['mean'][-1]:.1f}"
+                for k in ("pgjax", "brax", "brax_fresh") if k in result)
+                + f"; Welch p at each point {np.round(result['vs_brax']['welch_p'], 2)}")
+        return
     if args.ceilings_only:
         import json
 
