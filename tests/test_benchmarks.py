@@ -58,3 +58,35 @@ def test_brax_fresh_reset_wrap_restarts_from_a_fresh_draw() -> None:
     assert float(jnp.max(jnp.abs(state.obs - first_obs))) > 1e-4
     state = step(state, action)  # the new episodes go on: the step count restarted
     assert not bool(state.done.any())
+
+
+def test_brax_ppo_pooled_counts_each_seed_once_per_system(tmp_path: Path) -> None:
+    """``brax_ppo --pool``: seeds come from each row's ``first_seed``; a seed stored twice
+    counts once, a ``--pgjax-set`` experiment and other tasks not at all, and the means
+    and Welch's test are those of the pooled seeds."""
+    import numpy as np
+    from scipy import stats
+
+    sys.path.insert(0, str(BENCH))
+    import brax_ppo
+
+    def row(system: str, first: int, finals: list[float], task: str = "brax/hopper") -> dict:
+        cfg = {"first_seed": first} if first else {}
+        return {"system": system, "task": task, "config": cfg,
+                "curves": [[[1.0, 10, f / 2], [2.0, 20, f]] for f in finals]}
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps([row("pgjax 0.2", 0, [1.0, 2.0]), row("brax.training 0.14", 0,
+                                                                 [5.0, 6.0])]))
+    b.write_text(json.dumps([row("pgjax 0.2", 1, [99.0, 3.0]),  # seed 1 again, then seed 2
+                             row("pgjax 0.2 with {'x': 1}", 5, [50.0]),
+                             row("brax.training 0.14 with fresh resets", 0, [7.0]),
+                             row("pgjax 0.2", 0, [40.0], task="brax/ant")]))
+    out = brax_ppo.pooled([a, b], "hopper")
+    assert out["seeds"] == {"pgjax": [0, 1, 2], "brax": [0, 1], "brax_fresh": [0]}
+    assert out["eval_steps"] == [10, 20]
+    np.testing.assert_allclose(out["pgjax"]["mean"], [1.0, 2.0])
+    np.testing.assert_allclose(out["pgjax"]["final_per_seed"], [1.0, 2.0, 3.0])
+    want = stats.ttest_ind([1.0, 2.0, 3.0], [5.0, 6.0], equal_var=False).pvalue
+    np.testing.assert_allclose(out["vs_brax"]["welch_p"][-1], want)
+    np.testing.assert_allclose(out["vs_brax_and_fresh"]["difference"][-1], 2.0 - 6.0)
