@@ -20,7 +20,7 @@ error and z-score, ``final_max_abs_z`` the largest ``|z|`` of all; ``compile_s``
 ``env_steps_per_s`` of pgjax's rollout program, ``brax_compile_s`` and
 ``brax_env_steps_per_s`` of brax's, and ``wall_s`` of both sides with their setup: a
 by-product, the point is the statistics) and ``brax_rollout_parity.png`` (the
-z-scores). ``--quick`` runs small batches on inverted_pendulum (spring).
+z-scores). ``--quick`` runs brax_ppo's smoke-run settings on inverted_pendulum (spring).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import compile_timed, parse_args, write_rows  # noqa: E402
-from brax_ppo import CONFIGS, episode_length, pgjax_settings  # noqa: E402
+from brax_ppo import CONFIGS, QUICK, episode_length, pgjax_settings  # noqa: E402
 
 import pgjax  # noqa: E402
 from pgjax.rollout import rollout_stream  # noqa: E402
@@ -175,10 +175,9 @@ def main() -> None:
     rows = []
     tasks = ["inverted_pendulum"] if args.quick else args.tasks.split(",")
     for task in tasks:
-        cfg = dict(CONFIGS[task])
-        if args.quick:
-            cfg.update(backend="spring", num_envs=64, batch_size=64, num_minibatches=4,
-                       num_timesteps=64 * 4 * 5)
+        # (brax_ppo's smoke run's settings: the test suite's compilation cache has their
+        # pgjax trainer's programs)
+        cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
         key = jax.random.key(0)
         t0 = time.perf_counter()
         (ours, our_time), (peer, peer_time) = run_pgjax(task, cfg, key), run_brax(task, cfg, key)
