@@ -44,7 +44,8 @@ ratios to brax's (steps/s: ``speed_ratio_vs_brax`` of the medians,
 ``speed_ratio_per_pair`` of each interleaved seed pair and their median
 ``speed_ratio_paired_median``, which the machine's drift within a run moves less) and
 ``parity_vs_brax`` (from 40% of the budget on, is pgjax's mean at
-least brax's less the larger seed std; at the end at least equal). ``ceiling`` rows time
+least brax's less the larger seed std; at the end at least equal; Welch's p at those
+points). ``ceiling`` rows time
 the bare environment step (random actions) through brax's API and through pgjax's adapter
 (with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
 trainer's speed.
@@ -424,15 +425,21 @@ def time_to_threshold(run: dict, threshold: float) -> float | None:
 def parity(ours: dict, peer: dict, from_fraction: float = 0.4) -> dict:
     """The learning comparison at the shared evaluation points: from ``from_fraction`` of
     the budget on, pgjax's mean return at least brax's less the larger of the two seed
-    standard deviations, and at the end at least brax's mean."""
+    standard deviations, and at the end at least brax's mean; with Welch's t-test of the
+    two sets of seeds at those points (``welch_p``: how likely a difference at least as
+    large is between two trainers that are equal in distribution)."""
+    from scipy import stats
+
     mine, theirs = (np.asarray([[p[2] for p in c] for c in row["curves"]])
                     for row in (ours, peer))
     steps = [p[1] for p in ours["curves"][0]]
     late = [i for i, x in enumerate(steps) if x >= from_fraction * steps[-1]]
     margin = np.maximum(mine.std(0), theirs.std(0))
     holds = [bool(mine[:, i].mean() >= theirs[:, i].mean() - margin[i]) for i in late]
+    welch = stats.ttest_ind(mine[:, late], theirs[:, late], axis=0, equal_var=False)
     return {"points_from": steps[late[0]], "within_a_std": holds,
-            "end_at_least_equal": bool(mine[:, -1].mean() >= theirs[:, -1].mean())}
+            "end_at_least_equal": bool(mine[:, -1].mean() >= theirs[:, -1].mean()),
+            "welch_p": np.atleast_1d(welch.pvalue).tolist()}
 
 
 def pooled(paths: list[Path], task: str) -> dict:

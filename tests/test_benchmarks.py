@@ -90,3 +90,27 @@ def test_brax_ppo_pooled_counts_each_seed_once_per_system(tmp_path: Path) -> Non
     want = stats.ttest_ind([1.0, 2.0, 3.0], [5.0, 6.0], equal_var=False).pvalue
     np.testing.assert_allclose(out["vs_brax"]["welch_p"][-1], want)
     np.testing.assert_allclose(out["vs_brax_and_fresh"]["difference"][-1], 2.0 - 6.0)
+
+
+def test_brax_ppo_parity_checks_the_late_points_and_tests_them() -> None:
+    """``parity_vs_brax``: from 40% of the budget on, pgjax's mean at least brax's less the
+    larger seed std, the end at least equal, and Welch's p at those points."""
+    import numpy as np
+    from scipy import stats
+
+    sys.path.insert(0, str(BENCH))
+    import brax_ppo
+
+    def row(finals: list[list[float]]) -> dict:  # [seeds][points at steps 10..50]
+        return {"curves": [[[0.0, 10 * (i + 1), r] for i, r in enumerate(c)] for c in finals]}
+
+    ours = row([[0, 1, 10, 18, 30], [0, 2, 12, 22, 32]])
+    peer = row([[0, 1, 20, 19, 29], [0, 3, 22, 21, 30]])
+    got = brax_ppo.parity(ours, peer)
+    # from 20 steps (40% of 50) on: 1.5 vs 2 is within the std 1; 11 vs 21 is 10 below
+    # a std of 1: fails; 20 vs 20 and 31 vs 29.5 hold
+    assert got["points_from"] == 20 and got["within_a_std"] == [True, False, True, True]
+    assert got["end_at_least_equal"]
+    want = stats.ttest_ind([30, 32], [29, 30], equal_var=False).pvalue
+    np.testing.assert_allclose(got["welch_p"][-1], want)
+    assert len(got["welch_p"]) == 4
