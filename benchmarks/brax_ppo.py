@@ -474,7 +474,8 @@ def pooled(paths: list[Path], task: str) -> dict:
                            "seeds": {k: sorted(v) for k, v in seeds.items()}}
     for kind, a in arrays.items():
         out[kind] = {"mean": a.mean(0).tolist(),
-                     "sem": (a.std(0, ddof=1) / np.sqrt(len(a))).tolist(),
+                     "sem": ((a.std(0, ddof=1) / np.sqrt(len(a))).tolist() if len(a) > 1
+                             else None),  # (one seed has none)
                      "final_per_seed": a[:, -1].tolist()}
     both = np.concatenate([arrays["brax"], arrays.get("brax_fresh", arrays["brax"][:0])])
     for name, peer in (("vs_brax", arrays["brax"]), ("vs_brax_and_fresh", both)):
