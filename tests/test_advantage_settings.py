@@ -176,6 +176,9 @@ def test_brax_preset_sets_brax_trainings_semantics_and_yields_to_settings() -> N
     assert s["obs_stats_first"] and s["normalize_observations"] and not s["clip_value"]
     assert list(s["hidden_sizes"]) == [32] * 4 and list(s["value_hidden_sizes"]) == [256] * 5
     assert (s["num_steps"], s["num_minibatches"], s["gamma"]) == (80, 32, 0.97)
+    # Pendulum's own default scales rewards by their running std; brax.training does not
+    assert pgjax.algos.env_defaults(pgjax.get_algo("ppo"), "Pendulum-v1")["scale_rewards"]
+    assert not s["scale_rewards"]
     mine, _ = pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=4,
                                  num_steps=40, advantage_segment=10, num_minibatches=4,
                                  total_steps=160)
@@ -355,8 +358,7 @@ def test_brax_preset_whole_update_equals_brax_trainings_training_step() -> None:
     t, b, w, epochs, mbs = 10, 8, 5, 2, 2
     trainer, hp = pgjax.make_trainer(
         "Pendulum-v1", "ppo", preset="brax", num_envs=b, num_steps=t, total_steps=t * b,
-        advantage_segment=w, num_epochs=epochs, num_minibatches=mbs, entropy_coef=0.0,
-        scale_rewards=False)  # (Pendulum's own default scales them; brax's tasks do not)
+        advantage_segment=w, num_epochs=epochs, num_minibatches=mbs, entropy_coef=0.0)
     carry = trainer.init(jax.random.key(0), hp)
     state = carry.learner_state
     _, batch = rollout_stream(jax.random.key(1), trainer._wrapped, trainer.env_params,

@@ -204,6 +204,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "value_coef": 0.5, "max_grad_norm": 1e9, "num_epochs": 4, "num_minibatches": 32,
         "num_steps": 80, "gamma": 0.97, "learning_rate": 3e-4, "entropy_coef": 1e-2,
         "reward_scale": 10.0, "eval_deterministic": False,
+        # brax scales rewards by a constant only: no running-std scaling, even where an
+        # environment's own defaults turn it on (Pendulum-v1)
+        "scale_rewards": False,
     },
 }
 
