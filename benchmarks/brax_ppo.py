@@ -59,6 +59,7 @@ every seed of a task stored in result files (``pooled``, Welch's t-test per poin
 from __future__ import annotations
 
 import contextlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -79,6 +80,7 @@ from _common import (  # noqa: E402
 )
 
 import pgjax  # noqa: E402
+from pgjax.cli import parse_settings  # noqa: E402
 
 # brax.training's names; pgjax's are derived in pgjax_settings
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -422,6 +424,11 @@ def time_to_threshold(run: dict, threshold: float) -> float | None:
     return None
 
 
+def curve_returns(curves: list) -> np.ndarray:
+    """The returns ``[seeds, points]`` of per-seed curves of ``(time, steps, return)``."""
+    return np.asarray([[p[2] for p in c] for c in curves])
+
+
 def parity(ours: dict, peer: dict, from_fraction: float = 0.4) -> dict:
     """The learning comparison at the shared evaluation points: from ``from_fraction`` of
     the budget on, pgjax's mean return at least brax's less the larger of the two seed
@@ -430,8 +437,7 @@ def parity(ours: dict, peer: dict, from_fraction: float = 0.4) -> dict:
     large is between two trainers that are equal in distribution)."""
     from scipy import stats
 
-    mine, theirs = (np.asarray([[p[2] for p in c] for c in row["curves"]])
-                    for row in (ours, peer))
+    mine, theirs = curve_returns(ours["curves"]), curve_returns(peer["curves"])
     steps = [p[1] for p in ours["curves"][0]]
     late = [i for i, x in enumerate(steps) if x >= from_fraction * steps[-1]]
     margin = np.maximum(mine.std(0), theirs.std(0))
@@ -449,8 +455,6 @@ def pooled(paths: list[Path], task: str) -> dict:
     counted once per system). At each evaluation point: the number of seeds, the mean
     and its standard error, and Welch's t-test of pgjax against brax.training, alone
     and with its fresh-reset runs (which learn the same)."""
-    import json
-
     from scipy import stats
 
     seeds: dict[str, dict[int, list[float]]] = {"pgjax": {}, "brax": {}, "brax_fresh": {}}
@@ -487,7 +491,7 @@ def pooled(paths: list[Path], task: str) -> dict:
 
 def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
     finals = [r["final_return"] for r in runs]
-    returns = np.asarray([[p[2] for p in r["curve"]] for r in runs])  # [seeds, points]
+    returns = curve_returns([r["curve"] for r in runs])  # [seeds, points]
     threshold = THRESHOLDS[task]
     reached = [time_to_threshold(r, threshold) for r in runs]
     return {
@@ -561,8 +565,9 @@ def main() -> None:
         parser.add_argument("--no-ceilings", action="store_true",
                             help="train only: leave out the ceiling rows")
         parser.add_argument("--pgjax-set", action="append", default=[], metavar="K=V",
-                            help="an experiment: train pgjax alone with setting K=V (a "
-                                 "JSON value) over the benchmark's; repeatable")
+                            help="an experiment: train pgjax alone with setting K=V (read "
+                                 "as pgjax train --set reads it) over the benchmark's; "
+                                 "repeatable")
         parser.add_argument("--brax-fresh-resets", action="store_true",
                             help="an experiment: brax.training alone, its episodes "
                                  "restarting from fresh resets (fresh_reset_wrap)")
@@ -579,8 +584,6 @@ def main() -> None:
     out = Path(args.out)
     rows: list[dict] = []
     if args.pool:
-        import json
-
         for task in tasks:
             result = pooled(args.pool, task)
             target = out / f"brax_ppo_{task}_pooled.json"
@@ -591,8 +594,6 @@ def main() -> None:
                 + f"; Welch p at each point {np.round(result['vs_brax']['welch_p'], 2)}")
         return
     if args.ceilings_only:
-        import json
-
         old = json.loads((out / "brax_ppo.json").read_text())
         rows = [r for r in old if r["config"] != "ceiling"]
         for task in tasks:
@@ -605,7 +606,7 @@ def main() -> None:
     for task in tasks:
         cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
         if args.pgjax_set:
-            cfg["pgjax"] = dict(_setting(kv) for kv in args.pgjax_set)
+            cfg["pgjax"] = parse_settings(args.pgjax_set, pgjax.get_algo("ppo"), "ppo")
         runs: dict[str, list[dict]] = {"pgjax": [], "brax": []}
         # the smoke run trains pgjax only (brax.training's compile would double it)
         systems = ((("brax", run_brax),) if not args.quick else ()) + (("pgjax", run_pgjax),)
@@ -661,19 +662,6 @@ def main() -> None:
         print(f"{row['task']} {row['system']} [{kind}]: "
               f"{row['env_steps_per_s']:,.0f} steps/s{extra_text}"
               + (f", return {row['final_return']:.1f}" if "final_return" in row else ""))
-
-
-def _setting(text: str) -> tuple[str, Any]:
-    """``"K=V"`` as ``(K, V)``, ``V`` read as JSON where it is JSON (else the string)."""
-    import json
-
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise SystemExit(f"--pgjax-set {text!r}: expected KEY=VALUE")
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
 
 
 def _brax_version() -> str:
