@@ -73,13 +73,14 @@ def per_env_stats(obs: Any, reward: Any, ended: Any, action: Any, log_prob: Any)
             "obs_mean": np.asarray(obs.mean(0)), "obs_std": np.asarray(obs.std(0))}
 
 
-def run_brax(task: str, cfg: dict, key: Any) -> dict:
-    """``ROLLOUTS`` batches of brax.training's unrolls with the fixed policy."""
+def run_brax(task: str, cfg: dict, key: Any, policy_of: tuple[Any, Any, Any]) -> dict:
+    """``ROLLOUTS`` batches of brax.training's unrolls with the fixed policy
+    (``brax_policy``'s networks, parameters and normaliser)."""
     with contextlib.redirect_stdout(sys.stderr):
         from brax import envs
         from brax.training import acting
         from brax.training.agents.ppo import networks as ppo_networks
-    nets, (pol, val), stats = brax_policy(task, cfg, key)
+    nets, (pol, val), stats = policy_of
     env = envs.training.wrap(envs.get_environment(task, backend=cfg["backend"]),
                              episode_length=episode_length(cfg))
     policy = ppo_networks.make_inference_fn(nets)((stats, pol, val))
@@ -110,9 +111,10 @@ def run_brax(task: str, cfg: dict, key: Any) -> dict:
         compile_s, d.reward.size, time.perf_counter() - t0)
 
 
-def run_pgjax(task: str, cfg: dict, key: Any) -> dict:
-    """``ROLLOUTS`` of pgjax's training rollouts with the same fixed policy."""
-    _, (pol, val), _ = brax_policy(task, cfg, key)
+def run_pgjax(task: str, cfg: dict, key: Any, params: tuple[Any, Any]) -> dict:
+    """``ROLLOUTS`` of pgjax's training rollouts with the same fixed policy (brax's
+    policy and value parameters)."""
+    pol, val = params
     options = {"backend": cfg["backend"], "max_steps": episode_length(cfg)}
     trainer, hp = pgjax.make_trainer(f"brax/{task}", "ppo", options, **pgjax_settings(cfg))
     carry = jax.jit(trainer.init)(jax.random.fold_in(key, 2), hp)
@@ -180,7 +182,9 @@ def main() -> None:
         cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
         key = jax.random.key(0)
         t0 = time.perf_counter()
-        (ours, our_time), (peer, peer_time) = run_pgjax(task, cfg, key), run_brax(task, cfg, key)
+        policy_of = brax_policy(task, cfg, key)
+        ours, our_time = run_pgjax(task, cfg, key, policy_of[1])
+        peer, peer_time = run_brax(task, cfg, key, policy_of)
         cmp = compare(ours, peer)
         steps = ROLLOUTS * cfg["batch_size"] * cfg["num_minibatches"] * cfg["unroll_length"]
         worst = max(abs(v["z"]) if "se" in v else v["max_abs_z"] for v in cmp.values())
