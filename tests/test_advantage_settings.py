@@ -264,6 +264,17 @@ def test_noise_per_epoch_draws_the_entropy_noise_again_at_every_epoch() -> None:
     assert float(fixed[1]) != float(per[1]) and np.isfinite(float(per[1]))
 
 
+def _brax_params(p: Any) -> Any:
+    """pgjax's actor-critic parameters as brax.training's ``PPONetworkParams`` (flax's
+    ``Dense_i`` are brax's ``hidden_i``)."""
+    from brax.training.agents.ppo.losses import PPONetworkParams
+
+    def layers(net: Any) -> Any:
+        return {"params": {k.replace("Dense_", "hidden_"): v for k, v in net["params"].items()}}
+
+    return PPONetworkParams(policy=layers(p["policy"]["net"]), value=layers(p["value"]))
+
+
 def test_brax_preset_loss_and_gradient_equal_brax_trainings() -> None:
     """One minibatch of 16 segments of 5 steps (with terminations) through pgjax's loss
     under the ``brax`` preset and through brax.training's own ``compute_ppo_loss``, with
@@ -284,13 +295,6 @@ def test_brax_preset_loss_and_gradient_equal_brax_trainings() -> None:
         "squash", "min_std", "advantage")})
     nets = actor_critic_nets(cfg, trainer.learner.spec)
     params = trainer.learner.init(jax.random.key(0), hp).params
-
-    def to_brax(p: Any) -> Any:
-        return {"params": {k.replace("Dense_", "hidden_"): v for k, v in p["params"].items()}}
-
-    def brax_params(p: Any) -> Any:
-        return losses.PPONetworkParams(policy=to_brax(p["policy"]["net"]),
-                                       value=to_brax(p["value"]))
 
     network = brax_networks.make_ppo_networks(
         size, d, preprocess_observations_fn=running_statistics.normalize)
@@ -333,10 +337,10 @@ def test_brax_preset_loss_and_gradient_equal_brax_trainings() -> None:
         return actor_critic_loss(p, mb, hp, nets.policy_and_value, "clip", True, False,
                                  0.0, fresh)[0]
 
-    want, want_grad = jax.value_and_grad(brax_loss)(brax_params(params))
+    want, want_grad = jax.value_and_grad(brax_loss)(_brax_params(params))
     got, got_grad = jax.value_and_grad(pgjax_loss)(params)
     np.testing.assert_allclose(got, want, rtol=1e-5)
-    for a, b in zip(jax.tree.leaves(brax_params(got_grad)), jax.tree.leaves(want_grad),
+    for a, b in zip(jax.tree.leaves(_brax_params(got_grad)), jax.tree.leaves(want_grad),
                     strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6 * float(jnp.max(jnp.abs(b))))
 
@@ -391,12 +395,6 @@ def test_brax_preset_whole_update_equals_brax_trainings_training_step() -> None:
     network = brax_networks.make_ppo_networks(
         size, d, preprocess_observations_fn=running_statistics.normalize)
 
-    def to_brax(p: Any) -> Any:
-        nets = (p["policy"]["net"], p["value"])
-        return losses.PPONetworkParams(*({"params": {k.replace("Dense_", "hidden_"): v
-                                                     for k, v in n["params"].items()}}
-                                         for n in nets))
-
     def loss(p: Any, mb: Any) -> Any:
         return losses.compute_ppo_loss(
             p, stats, mb, jax.random.key(9), network, entropy_cost=0.0,
@@ -405,7 +403,7 @@ def test_brax_preset_whole_update_equals_brax_trainings_training_step() -> None:
             normalize_advantage=True)[0]
 
     opt = optax.adam(hp.learning_rate)
-    params = to_brax(state.params)
+    params = _brax_params(state.params)
     opt_state = opt.init(params)
     # the update's shuffles: its key less the squashed policy's noise key, split first
     perms = permutations(jax.random.split(key)[0], epochs, t // w * b)
@@ -417,7 +415,8 @@ def test_brax_preset_whole_update_equals_brax_trainings_training_step() -> None:
             updates, opt_state = step(params, opt_state,
                                       jax.tree.map(lambda x, i=m: x[i], shuffled))
             params = optax.apply_updates(params, updates)
-    start, got = ravel_pytree(to_brax(state.params))[0], ravel_pytree(to_brax(new.params))[0]
+    start = ravel_pytree(_brax_params(state.params))[0]
+    got = ravel_pytree(_brax_params(new.params))[0]
     want = ravel_pytree(params)[0]
     moved = float(jnp.max(jnp.abs(want - start)))
     assert moved > 3 * hp.learning_rate  # (each of Adam's 4 steps moves a weight by ~lr)
