@@ -50,8 +50,10 @@ the bare environment step (random actions) through brax's API and through pgjax'
 (with AutoReset's per-step resets and with a pool of fresh resets), the bound on either
 trainer's speed.
 Experiments: ``--first-seed`` and ``--no-ceilings`` (more seeds), ``--pgjax-set K=V``
-(pgjax alone with a setting changed), ``--brax-fresh-resets``; ``--pool FILES`` compares
-every seed of a task stored in result files (``pooled``, Welch's t-test per point).
+(pgjax alone with a setting changed), ``--pgjax-defaults`` (pgjax alone with its own
+defaults for the task, on the same budget and evaluation points),
+``--brax-fresh-resets``; ``--pool FILES`` compares every seed of a task stored in result
+files (``pooled``, Welch's t-test per point).
 ``--quick`` (the test suite's smoke run) trains pgjax on inverted_pendulum with one seed
 (brax.training's row says ``skipped``: its compile would double the smoke run).
 """
@@ -142,27 +144,31 @@ def pgjax_settings(cfg: dict) -> dict:
     """pgjax's settings of a brax.training configuration: the ``brax`` preset (brax's
     networks and loss) with the configuration's numbers, the same steps per update, epochs,
     minibatch size (``batch_size`` segments of ``unroll_length`` steps) and number of
-    updates, and a pool of fresh resets."""
+    updates, and a pool of fresh resets; with ``pgjax_defaults`` (``--pgjax-defaults``),
+    pgjax's own defaults for the task instead, on the same budget. Either way the
+    stochastic policy is evaluated, as brax's evaluator does."""
+    budget = {"total_steps": num_updates(cfg) * steps_per_update(cfg),
+              "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
+              "eval_max_steps": episode_length(cfg), "eval_deterministic": False}
+    if cfg.get("pgjax_defaults"):  # pgjax's own settings for the task, the same budget
+        return {**budget, **cfg.get("pgjax", {})}
     per_env, rem = divmod(steps_per_update(cfg), cfg["num_envs"])
     if rem:
         raise ValueError(f"batch_size x num_minibatches x unroll_length must divide by "
                          f"num_envs: {cfg}")
     return {
-        "preset": "brax", "advantage_segment": cfg["unroll_length"], "reset_pool": 1,
-        "num_envs": cfg["num_envs"], "num_steps": per_env,
-        "total_steps": num_updates(cfg) * steps_per_update(cfg),
+        **budget, "preset": "brax", "advantage_segment": cfg["unroll_length"],
+        "reset_pool": 1, "num_envs": cfg["num_envs"], "num_steps": per_env,
         "num_epochs": cfg["num_updates_per_batch"], "num_minibatches": cfg["num_minibatches"],
         "learning_rate": cfg["learning_rate"], "gamma": cfg["discounting"],
         "entropy_coef": cfg["entropy_cost"], "reward_scale": cfg["reward_scaling"],
-        "eval_episodes": cfg.get("eval_episodes", EVAL_EPISODES),
-        "eval_max_steps": episode_length(cfg),
         **cfg.get("pgjax", {}),  # an experiment's settings (--pgjax-set)
     }
 
 
 def run_pgjax(task: str, cfg: dict, seed: int) -> dict:
-    """One pgjax run, evaluated every ``eval_every`` updates; training time excludes
-    evaluation."""
+    """One pgjax run, evaluated at the configuration's points (every ``eval_every``
+    updates of ``steps_per_update`` steps); training time excludes evaluation."""
     return logged_compiles(_run_pgjax, task, cfg, seed)[0]
 
 
@@ -182,12 +188,17 @@ def _run_pgjax(task: str, cfg: dict, seed: int) -> dict:
     key = jax.random.key(seed)
     init, init_s = compile_timed(trainer.init, key, hp)
     carry = init(key, hp)
-    every = cfg["eval_every"]
+    per = trainer.num_envs * trainer.num_steps
+    # pgjax's updates between evaluations: the configuration's evaluation points, in steps
+    every, rem = divmod(cfg["eval_every"] * steps_per_update(cfg), per)
+    if rem or not every:
+        raise ValueError(f"pgjax's {per:,} steps per update (num_envs x num_steps) must "
+                         f"divide the {cfg['eval_every'] * steps_per_update(cfg):,} steps "
+                         "between evaluations; choose num_envs and num_steps to fit")
     step, run_s = compile_timed(lambda c, h: trainer.run(c, h, every), carry, hp)
     evaluate, eval_s = compile_timed(lambda k, s: trainer.evaluate(k, s), key, carry.learner_state)
     pieces = {"init": init_s, "training": run_s, "evaluation": eval_s}
     curve, train_s, start_s = [], 0.0, None
-    per = trainer.num_envs * trainer.num_steps
     for i in range(trainer.num_iterations // every):
         t1 = time.perf_counter()
         carry, _ = step(carry, hp)
@@ -454,11 +465,14 @@ def pooled(paths: list[Path], task: str) -> dict:
     benchmark's settings, brax.training, and brax.training with fresh resets (a seed
     counted once per system). At each evaluation point: the number of seeds, the mean
     and its standard error, and Welch's t-test of pgjax against brax.training, alone
-    and with its fresh-reset runs (which learn the same)."""
+    and with its fresh-reset runs (which learn the same). ``ValueError`` where pgjax's
+    rows trained with different settings (``pgjax_settings``; rows without it, from
+    before it was stored, ran the benchmark's: the ``brax`` preset on ``CONFIGS``)."""
     from scipy import stats
 
     seeds: dict[str, dict[int, list[float]]] = {"pgjax": {}, "brax": {}, "brax_fresh": {}}
     steps: list[int] = []
+    settings: dict[str, str] = {}  # pgjax's settings -> the first file with them
     for path in paths:
         for row in json.loads(path.read_text()):
             if row["task"] != f"brax/{task}" or not row.get("curves"):
@@ -469,10 +483,17 @@ def pooled(paths: list[Path], task: str) -> dict:
                     if " with " not in name else None)  # (a --pgjax-set experiment)
             if kind is None:
                 continue
+            if kind == "pgjax":
+                ran = row.get("pgjax_settings") or pgjax_settings(CONFIGS[task])
+                settings.setdefault(json.dumps(ran, sort_keys=True), str(path))
             first = row["config"].get("first_seed", 0)
             for i, curve in enumerate(row["curves"]):
                 seeds[kind].setdefault(first + i, [p[2] for p in curve])
                 steps = [p[1] for p in curve]
+    if len(settings) > 1:
+        raise ValueError(f"pooled: the pgjax rows of {task} in {', '.join(settings.values())} "
+                         "trained with different settings (their pgjax_settings); pool "
+                         "runs of one configuration")
     arrays = {k: np.asarray([v[s] for s in sorted(v)]) for k, v in seeds.items() if v}
     out: dict[str, Any] = {"task": f"brax/{task}", "eval_steps": steps,
                            "seeds": {k: sorted(v) for k, v in seeds.items()}}
@@ -522,6 +543,8 @@ def summarise(system: str, task: str, cfg: dict, runs: list[dict]) -> dict:
         "env_steps": runs[0]["env_steps"],
         "final_return": float(np.mean(finals)), "final_return_std": float(np.std(finals)),
         "final_return_per_seed": finals, "curves": [r["curve"] for r in runs],
+        # what pgjax trained with (rows before the field: the brax preset's settings)
+        **({"pgjax_settings": pgjax_settings(cfg)} if system.startswith("pgjax") else {}),
     }
 
 
@@ -568,6 +591,11 @@ def main() -> None:
                             help="an experiment: train pgjax alone with setting K=V (read "
                                  "as pgjax train --set reads it) over the benchmark's; "
                                  "repeatable")
+        parser.add_argument("--pgjax-defaults", action="store_true",
+                            help="an experiment: train pgjax alone with its own defaults "
+                                 "for the task (no preset, none of the configuration's "
+                                 "numbers), on the same budget and evaluation points; "
+                                 "--pgjax-set then changes those")
         parser.add_argument("--brax-fresh-resets", action="store_true",
                             help="an experiment: brax.training alone, its episodes "
                                  "restarting from fresh resets (fresh_reset_wrap)")
@@ -607,12 +635,15 @@ def main() -> None:
         cfg = {**CONFIGS[task], **(QUICK if args.quick else {})}
         if args.pgjax_set:
             cfg["pgjax"] = parse_settings(args.pgjax_set, pgjax.get_algo("ppo"), "ppo")
+        if args.pgjax_defaults:
+            cfg["pgjax_defaults"] = True
+        experiment = args.pgjax_set or args.pgjax_defaults
         runs: dict[str, list[dict]] = {"pgjax": [], "brax": []}
         # the smoke run trains pgjax only (brax.training's compile would double it)
         systems = ((("brax", run_brax),) if not args.quick else ()) + (("pgjax", run_pgjax),)
         if args.brax_fresh_resets:
             systems = (("brax", lambda t, c, s: run_brax(t, c, s, fresh_resets=True)),)
-        elif args.pgjax_set:
+        elif experiment:
             systems = (("pgjax", run_pgjax),)
         for seed in range(args.first_seed, args.first_seed + seeds):
             for system, fn in systems:
@@ -621,10 +652,13 @@ def main() -> None:
                 print(f"{task} seed {seed} {system}: {r['env_steps_per_s']:,.0f} steps/s, "
                       f"compile {r['compile_s']:.1f} s, train {r['wall_s']:.1f} s, return "
                       f"{r['final_return']:.1f}", flush=True)
-        if args.brax_fresh_resets or args.pgjax_set:  # one system: an experiment
+        if args.brax_fresh_resets or experiment:  # one system: an experiment
+            what = " ".join(filter(None, (
+                "its own defaults" if args.pgjax_defaults else "",
+                str(cfg["pgjax"]) if args.pgjax_set else "")))
             rows.append(summarise(f"brax.training {_brax_version()} with fresh resets"
                                   if args.brax_fresh_resets else
-                                  f"pgjax {pgjax.__version__} with {cfg['pgjax']}",
+                                  f"pgjax {pgjax.__version__} with {what}",
                                   task, cfg, runs["brax"] or runs["pgjax"]))
             write_rows(str(out), __file__, rows)
             continue

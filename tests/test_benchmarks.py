@@ -90,6 +90,11 @@ def test_brax_ppo_pooled_counts_each_seed_once_per_system(tmp_path: Path) -> Non
     want = stats.ttest_ind([1.0, 2.0, 3.0], [5.0, 6.0], equal_var=False).pvalue
     np.testing.assert_allclose(out["vs_brax"]["welch_p"][-1], want)
     np.testing.assert_allclose(out["vs_brax_and_fresh"]["difference"][-1], 2.0 - 6.0)
+    # pgjax rows of another configuration (their pgjax_settings differ) are not pooled
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps([{**row("pgjax 0.2", 3, [8.0]), "pgjax_settings": {"y": 2}}]))
+    with pytest.raises(ValueError, match=r"different settings .*pgjax_settings"):
+        brax_ppo.pooled([a, c], "hopper")
 
 
 def test_brax_ppo_parity_checks_the_late_points_and_tests_them() -> None:
