@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import shutil
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -116,15 +117,25 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     env_obj, env_params, env_name = _resolve_env(env, env_options)
     spec, name = _resolve_algo(algo)
     preset = settings.pop("preset", None)
-    merged = {**env_defaults(spec, env_name), **preset_settings(spec, name, preset),
-              **settings}
+    defaults, presets = env_defaults(spec, env_name), preset_settings(spec, name, preset)
+    merged = {**defaults, **presets, **settings}
     config, hparams, loop = apply_settings(spec, merged, name)
     if spec.rollout_mode == "candidates":
         learner, shape = _build_search(env_obj, spec, config, loop, name)
     else:
         shape = run_shape(loop, spec.rollout_mode == "episodes", env_obj.max_episode_steps)
         _check_iterations(shape, settings.get("total_steps"))
-        learner = spec.make(env_obj.spec, config, shape)
+        try:
+            learner = spec.make(env_obj.spec, config, shape)
+        except ValueError as err:  # say where a value the caller did not give came from
+            origins = {**{k: f"{name}'s default on {env_name} (`pgjax algos {name} --env "
+                           f"{env_name}` lists them)" for k in defaults},
+                       **{k: f"the {preset} preset's" for k in presets}}
+            notes = [f"{k}={merged[k]!r} is {where}" for k, where in origins.items()
+                     if k not in settings and re.search(rf"\b{k}=", str(err))]
+            if not notes:
+                raise
+            raise ValueError(f"{err}; {'; '.join(notes)}: set it to change it") from err
     if learner.rollout_mode != spec.rollout_mode:
         raise ValueError(f"{name}: the learner's rollout_mode {learner.rollout_mode!r} "
                          f"differs from its AlgoSpec's {spec.rollout_mode!r}")
