@@ -40,8 +40,8 @@ from _common import parse_args, write_rows  # noqa: E402
 TASKS = {
     "CartPole-v1": {"runs": dict(num_envs=16, num_steps=128),
                     "envs": dict(num_envs=64, num_steps=128)},
-    "brax/inverted_pendulum": {"runs": dict(num_envs=16, num_steps=32, num_minibatches=4),
-                               "envs": dict(num_envs=64, num_steps=32, num_minibatches=4)},
+    "brax/inverted_pendulum": {"runs": dict(num_envs=16, num_steps=40, num_minibatches=4),
+                               "envs": dict(num_envs=64, num_steps=40, num_minibatches=4)},
 }
 
 

@@ -185,6 +185,35 @@ def test_brax_preset_sets_brax_trainings_semantics_and_yields_to_settings() -> N
     assert (mine.settings["num_steps"], mine.settings["advantage_segment"]) == (40, 10)
 
 
+def test_brax_tasks_ppo_defaults_are_the_preset_with_a_cpu_sized_batch() -> None:
+    """PPO's defaults on brax's tasks: every setting of the brax preset but its stochastic
+    evaluation, 512 environments and a pool of fresh resets; a time limit bootstraps.
+    Other learners and other environments keep their own. A rollout the caller sizes that
+    the defaults' segments do not fit fails before compiling, naming the default."""
+    from pgjax.algos import PRESETS, env_defaults
+
+    ppo = pgjax.get_algo("ppo")
+    for task in ("brax/hopper", "brax/ant", "brax/inverted_pendulum"):
+        assert env_defaults(ppo, task) == {
+            **{k: v for k, v in PRESETS["brax"].items() if k != "eval_deterministic"},
+            "num_envs": 512, "reset_pool": 1}, task
+    assert "bootstrap_truncated" not in env_defaults(ppo, "brax/hopper")
+    assert ppo.settings()["bootstrap_truncated"].default
+    assert env_defaults(pgjax.get_algo("ppo_kl"), "brax/hopper") == {"reset_pool": 1}
+    assert "hidden_sizes" not in env_defaults(ppo, "Pendulum-v1")
+    with pytest.raises(ValueError, match=r"advantage_segment=5 does not divide num_steps=32.*"
+                       r"advantage_segment=5 is ppo's default on brax/inverted_pendulum"):
+        pgjax.make_trainer("brax/inverted_pendulum", "ppo", num_envs=128, num_steps=32,
+                           total_steps=128 * 32)
+    with pytest.raises(ValueError, match="num_minibatches=32 is the brax preset's"):
+        pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=3, total_steps=240)
+    trainer, _ = pgjax.make_trainer("brax/inverted_pendulum", "ppo", num_envs=128,
+                                    num_steps=32, advantage_segment=4, total_steps=128 * 32)
+    s = trainer.settings
+    assert (s["num_envs"], s["num_steps"], s["advantage_segment"]) == (128, 32, 4)
+    assert s["advantage"] == "vtrace" and list(s["value_hidden_sizes"]) == [256] * 5
+
+
 def test_advantage_settings_bad_input_fails_before_compiling() -> None:
     base = {"num_envs": 4, "num_steps": 8, "total_steps": 32}
     with pytest.raises(ValueError, match="advantage_segment=3 does not divide num_steps=8"):

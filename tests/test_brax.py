@@ -214,13 +214,14 @@ def test_brax_is_imported_only_when_a_brax_env_is_made() -> None:
     assert set(lines) >= {f"brax/{n}" for n in BRAX_ENVS}
 
 
-@pytest.mark.slow  # 112 s here; the default set: the adapter's contract above, PPO on Pendulum
+@pytest.mark.slow  # 45 s here; the default set: the adapter's contract above, PPO on Pendulum
 def test_ppo_learns_inverted_pendulum_well_above_random() -> None:
-    result = pgjax.train("brax/inverted_pendulum", "ppo", num_envs=128, num_steps=32,
+    result = pgjax.train("brax/inverted_pendulum", "ppo", num_envs=128, num_steps=40,
                          total_steps=131_072, num_epochs=4, num_minibatches=8,
                          learning_rate=1e-3, anneal_lr=False, gamma=0.97,
                          normalize_observations=True, entropy_coef=1e-3, eval_episodes=16)
     start = float(np.nanmean(np.asarray(result.metrics["episode_return"])[:4]))
     final = float(np.mean(result.eval_returns))
-    # measured: about 8 at the start (the pole falls within steps), 780 after 131k steps
+    # on PPO's defaults for brax's tasks under these settings, measured: about 16 at the
+    # start (the pole falls within steps), 1000 after 131k steps
     assert start < 30 and final > 300, (start, final)

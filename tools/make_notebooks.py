@@ -212,9 +212,11 @@ print("greedy return per seed:", pend.eval_returns.mean(1).round(1), "| a random
     ("md", "## 2. A Brax task\n\n`pgjax.make(\"brax/inverted_pendulum\")` wraps brax's "
      "environment in pgjax's `TimeLimit` (1000 steps: a timeout is `truncated`, with the "
      "real last observation) and `AutoReset` (every episode starts from a fresh reset). "
-     "The same PPO trains it; brax's physics takes a while to compile on a CPU."),
+     "The same PPO trains it, on its defaults for brax's tasks (brax's networks and loss "
+     "numbers: `pgjax algos ppo --env brax/inverted_pendulum` lists them) under the smaller "
+     "batch set here; brax's physics takes a while to compile on a CPU."),
     ("code", '''brax_run = pgjax.train("brax/inverted_pendulum", "ppo", env_options={"backend": "generalized"},
-                       num_envs=128, num_steps=32, total_steps=scaled(131_072, 8192),
+                       num_envs=128, num_steps=40, total_steps=scaled(131_072, 8192),
                        num_epochs=4, num_minibatches=8, learning_rate=1e-3, anneal_lr=False,
                        gamma=0.97, normalize_observations=True, entropy_coef=1e-3,
                        eval_episodes=16)

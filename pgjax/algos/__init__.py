@@ -132,6 +132,49 @@ _PENDULUM_LINEAR_ARS = {"episodes_per_candidate": 4, "common_random_numbers": Tr
 _RANDOM_SEARCH = ("brs", "ars_v1", "ars_v1t", "ars_v2", "ars_v2t")
 _STREAMING = ("ppo", "ppo_kl", "a2c", "trpo", "npg", "actor_critic")
 
+# Named sets of settings (``pgjax.train(..., preset=NAME)``), applied after the
+# per-environment defaults and before the user's settings.
+PRESETS: dict[str, dict[str, Any]] = {
+    # brax.training's PPO (brax/training/agents/ppo): its networks, its loss (V-trace
+    # advantages from lambda-returns, recomputed with the current critic in every minibatch
+    # of whole unroll_length segments, the observation statistics updated with the batch
+    # first and not clipped, no value or gradient clipping, a constant learning rate) and
+    # the numbers of its published locomotion configurations (ant: unroll 5, 4 epochs of
+    # 32 minibatches, discount 0.97, lr 3e-4, entropy 1e-2, reward scaling 10; 16 unrolls
+    # per environment and update). One difference stays: a time limit bootstraps from
+    # V(final_obs) (brax masks it out of the loss).
+    "brax": {
+        "hidden_sizes": (32,) * 4, "value_hidden_sizes": (256,) * 5, "activation": "swish",
+        "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True,
+        "min_std": 1e-3, "advantage": "vtrace", "advantage_segment": 5,
+        "advantage_recompute": "minibatch", "normalize_observations": True,
+        "obs_stats_first": True, "noise_per_epoch": True, "obs_clip": 1e6,
+        "normalize_advantages": True,
+        "clip_value": False, "anneal_lr": False, "clip_eps": 0.3, "gae_lambda": 0.95,
+        "value_coef": 0.5, "max_grad_norm": 1e9, "num_epochs": 4, "num_minibatches": 32,
+        "num_steps": 80, "gamma": 0.97, "learning_rate": 3e-4, "entropy_coef": 1e-2,
+        "reward_scale": 10.0, "eval_deterministic": False,
+        # brax scales rewards by a constant only: no running-std scaling, even where an
+        # environment's own defaults turn it on (Pendulum-v1)
+        "scale_rewards": False,
+    },
+}
+
+
+# PPO's defaults on brax's tasks: the brax preset (brax.training's networks, loss and
+# published locomotion numbers) with a batch sized for a few CPU cores: 512 environments x
+# 80 steps, 40,960 steps per update in 32 minibatches of 256 five-step segments; a time
+# limit bootstraps from V(final_obs). Measured (benchmarks/results/brax_ppo_defaults.json,
+# brax_ppo.py --pgjax-defaults; mean final return, 3 seeds unless said): on ant at 491,520
+# steps these 483 (std 8), the same with pgjax's GAE over the whole rollout computed once
+# 370 (at every epoch 380) and PPO's general defaults (4 x 128 steps, 64 x 64 tanh MLPs,
+# no observation normalisation) -13; on hopper, where the seeds spread wider, at 245,760
+# steps 238, 272 and 231 (6, 6 and 3 seeds) and at 491,520 307, 313 and 326 (std 51-89).
+_BRAX_PPO: dict[str, Any] = {
+    **{k: v for k, v in PRESETS["brax"].items() if k != "eval_deterministic"},
+    "num_envs": 512,
+}
+
 # Defaults that depend on the environment: applied to any gradient learner that declares
 # the setting (gradient-free methods take only their own entries), before the user's
 # settings. CartPole-v1 uses each algorithm's own defaults.
@@ -173,41 +216,13 @@ ENV_DEFAULTS: dict[str, dict[str, Any]] = {
                     "brs": {**_PENDULUM_LINEAR_ARS, "step_size": 3e-4, "noise_std": 0.3}},
     # On brax's tasks the learners of continuing rollouts take their fresh resets from a
     # pool (a physics init per ended episode, not one per environment and step: the
-    # hopper rollout about 20% faster); ARS's reward shift removes the survival bonus
-    # while training (Mania et al.'s code)
+    # hopper rollout about 20% faster); PPO trains as _BRAX_PPO says; ARS's reward shift
+    # removes the survival bonus while training (Mania et al.'s code)
     **{f"brax/{task}": {
         **{name: {"reset_pool": 1} for name in _STREAMING},
+        "ppo": {"reset_pool": 1, **_BRAX_PPO},
         **({name: {"reward_shift": 1.0} for name in _RANDOM_SEARCH}
            if task in ("hopper", "walker2d", "ant") else {})} for task in BRAX_ENVS},
-}
-
-
-# Named sets of settings (``pgjax.train(..., preset=NAME)``), applied after the
-# per-environment defaults and before the user's settings.
-PRESETS: dict[str, dict[str, Any]] = {
-    # brax.training's PPO (brax/training/agents/ppo): its networks, its loss (V-trace
-    # advantages from lambda-returns, recomputed with the current critic in every minibatch
-    # of whole unroll_length segments, the observation statistics updated with the batch
-    # first and not clipped, no value or gradient clipping, a constant learning rate) and
-    # the numbers of its published locomotion configurations (ant: unroll 5, 4 epochs of
-    # 32 minibatches, discount 0.97, lr 3e-4, entropy 1e-2, reward scaling 10; 16 unrolls
-    # per environment and update). One difference stays: a time limit bootstraps from
-    # V(final_obs) (brax masks it out of the loss).
-    "brax": {
-        "hidden_sizes": (32,) * 4, "value_hidden_sizes": (256,) * 5, "activation": "swish",
-        "kernel_init": "lecun_uniform", "policy_std": "state", "squash": True,
-        "min_std": 1e-3, "advantage": "vtrace", "advantage_segment": 5,
-        "advantage_recompute": "minibatch", "normalize_observations": True,
-        "obs_stats_first": True, "noise_per_epoch": True, "obs_clip": 1e6,
-        "normalize_advantages": True,
-        "clip_value": False, "anneal_lr": False, "clip_eps": 0.3, "gae_lambda": 0.95,
-        "value_coef": 0.5, "max_grad_norm": 1e9, "num_epochs": 4, "num_minibatches": 32,
-        "num_steps": 80, "gamma": 0.97, "learning_rate": 3e-4, "entropy_coef": 1e-2,
-        "reward_scale": 10.0, "eval_deterministic": False,
-        # brax scales rewards by a constant only: no running-std scaling, even where an
-        # environment's own defaults turn it on (Pendulum-v1)
-        "scale_rewards": False,
-    },
 }
 
 
