@@ -612,6 +612,7 @@ def main() -> None:
     out = Path(args.out)
     rows: list[dict] = []
     if args.pool:
+        out.mkdir(parents=True, exist_ok=True)  # (as write_rows makes it for the others)
         for task in tasks:
             result = pooled(args.pool, task)
             target = out / f"brax_ppo_{task}_pooled.json"
