@@ -119,23 +119,23 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     preset = settings.pop("preset", None)
     defaults, presets = env_defaults(spec, env_name), preset_settings(spec, name, preset)
     merged = {**defaults, **presets, **settings}
-    config, hparams, loop = apply_settings(spec, merged, name)
-    if spec.rollout_mode == "candidates":
-        learner, shape = _build_search(env_obj, spec, config, loop, name)
-    else:
-        shape = run_shape(loop, spec.rollout_mode == "episodes", env_obj.max_episode_steps)
-        _check_iterations(shape, settings.get("total_steps"))
-        try:
+    try:
+        config, hparams, loop = apply_settings(spec, merged, name)
+        if spec.rollout_mode == "candidates":
+            learner, shape = _build_search(env_obj, spec, config, loop, name)
+        else:
+            shape = run_shape(loop, spec.rollout_mode == "episodes",
+                              env_obj.max_episode_steps)
+            _check_iterations(shape, settings.get("total_steps"))
             learner = spec.make(env_obj.spec, config, shape)
-        except ValueError as err:  # say where a value the caller did not give came from
-            origins = {**{k: f"{name}'s default on {env_name} (`pgjax algos {name} --env "
-                           f"{env_name}` lists them)" for k in defaults},
-                       **{k: f"the {preset} preset's" for k in presets}}
-            notes = [f"{k}={merged[k]!r} is {where}" for k, where in origins.items()
-                     if k not in settings and re.search(rf"\b{k}=", str(err))]
-            if not notes:
-                raise
-            raise ValueError(f"{err}; {'; '.join(notes)}: set it to change it") from err
+    except ValueError as err:
+        origins = {**{k: f"{name}'s default on {env_name} (`pgjax algos {name} --env "
+                       f"{env_name}` lists them)" for k in defaults},
+                   **{k: f"the {preset} preset's" for k in presets}}
+        noted = _with_origins(err, merged, settings, origins)
+        if noted is err:
+            raise
+        raise noted from err
     if learner.rollout_mode != spec.rollout_mode:
         raise ValueError(f"{name}: the learner's rollout_mode {learner.rollout_mode!r} "
                          f"differs from its AlgoSpec's {spec.rollout_mode!r}")
@@ -143,6 +143,18 @@ def build(env: EnvArg, algo: AlgoArg, env_options: Mapping[str, Any] | None = No
     trainer = Trainer(env_obj, env_params, learner, loop, shape, used)
     trainer.check(hparams, num_runs)
     return Built(trainer, hparams, spec, name, env_name, dict(env_options or {}), used)
+
+
+def _with_origins(err: ValueError, merged: Mapping[str, Any], given: Mapping[str, Any],
+                  origins: Mapping[str, str]) -> ValueError:
+    """``err`` with where each value it names (``name=``) came from, for the values the
+    caller did not give (``origins``: the environment's defaults, the preset); ``err``
+    itself where it names none."""
+    notes = [f"{k}={merged[k]!r} is {where}" for k, where in origins.items()
+             if k not in given and re.search(rf"\b{k}=", str(err))]
+    if not notes:
+        return err
+    return ValueError(f"{err}; {'; '.join(notes)}: set it to change it")
 
 
 def _check_iterations(shape: RunShape, total_steps: Any) -> None:

@@ -207,6 +207,10 @@ def test_brax_tasks_ppo_defaults_are_the_preset_with_a_cpu_sized_batch() -> None
                            total_steps=128 * 32)
     with pytest.raises(ValueError, match="num_minibatches=32 is the brax preset's"):
         pgjax.make_trainer("Pendulum-v1", "ppo", preset="brax", num_envs=3, total_steps=240)
+    # the same where a setting's own check refuses a default (Pendulum's ARS: 8 of 16)
+    with pytest.raises(ValueError, match="top_directions=8 is not allowed.*top_directions=8 "
+                       "is ars_v2t's default on Pendulum-v1"):
+        pgjax.make_trainer("Pendulum-v1", "ars_v2t", num_directions=4)
     trainer, _ = pgjax.make_trainer("brax/inverted_pendulum", "ppo", num_envs=128,
                                     num_steps=32, advantage_segment=4, total_steps=128 * 32)
     s = trainer.settings
